@@ -1,0 +1,166 @@
+"""The environment contract shared by every game.
+
+An environment is a stateless object: its static facts live in ``env.spec`` (an
+:class:`EnvSpec`, hashable, so it can be a static argument of ``jax.jit``) and its
+configuration in frozen dataclass fields. Everything that changes, the game state
+and the scenario's environment parameters ``psi``, is passed in and returned, so
+``reset`` and ``step`` are pure functions that ``jit``, ``vmap`` and ``grad``
+transform freely, and a curriculum can ``vmap`` over ``psi``.
+
+Contract
+--------
+``state, obs = env.reset(key, psi)``
+    ``psi`` is a float vector ``[spec.psi_dim]`` laid out as ``spec.genes``.
+    Values outside a gene's range are clipped into it inside jit, and discrete
+    genes are rounded to the nearest integer, so any real vector is a valid
+    scenario (documented behaviour: a curriculum never has to be exact).
+``state, obs, reward, done, info = env.step(key, state, action)``
+    ``obs``: ``[num_agents, obs_dim]``, every agent seeing the game from its own
+    side, so one policy can play any seat. ``action``: ``[num_agents, act_dim]``
+    in ``[-1, 1]`` (clipped). ``reward``: ``[num_agents]``. ``done``: scalar bool.
+    ``info`` holds at least:
+
+    - ``"outcome"``: the ego side's result, +1 win, 0 tie, -1 loss (0 while the
+      episode runs);
+    - ``"ego"``: bool ``[num_agents]``, the agents the ego policy controls;
+    - ``"terminated"``: the game was decided (or ended by its rules);
+    - ``"truncated"``: the time limit ``max_steps`` was reached undecided (a tie).
+
+Agents are split into two sides; ``spec.team_size`` is the most agents one side
+has (1 for 1v1 games, 2 for SimpleAdversary's good team). Which side the ego plays
+is one of the ``psi`` genes, so ``env.ego_mask(psi)`` gives the ego's agents
+without running the game.
+
+Games whose physics is large (MJX) or lives outside JAX (JSBSim, through a host
+callback) keep the same signatures: their state is any pytree.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+from typing import Any, ClassVar, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class Gene(NamedTuple):
+    """One environment parameter of a scenario (paper Table 7)."""
+
+    name: str
+    low: float
+    high: float
+    discrete: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvSpec:
+    """Static facts of a game: shapes, limits and the layout of ``psi``."""
+
+    name: str
+    num_agents: int
+    obs_dim: int
+    act_dim: int
+    max_steps: int
+    genes: tuple[Gene, ...]
+    team_size: int = 1
+    """Most agents on one side (padding size for per-side batches)."""
+    role_gene: int = -1
+    """Index of the gene that says which side the ego plays."""
+
+    @property
+    def psi_dim(self) -> int:
+        return len(self.genes)
+
+    @property
+    def psi_low(self) -> np.ndarray:
+        return np.array([g.low for g in self.genes], np.float32)
+
+    @property
+    def psi_high(self) -> np.ndarray:
+        return np.array([g.high for g in self.genes], np.float32)
+
+    @property
+    def psi_discrete(self) -> np.ndarray:
+        return np.array([g.discrete for g in self.genes], bool)
+
+    @property
+    def gene_names(self) -> tuple[str, ...]:
+        return tuple(g.name for g in self.genes)
+
+    def sample_psi(self, key: jax.Array, shape: tuple[int, ...] = ()) -> jax.Array:
+        """Uniform scenario parameters: continuous genes uniform over their range,
+        discrete genes uniform over the integers of their range."""
+        low, high = jnp.asarray(self.psi_low), jnp.asarray(self.psi_high)
+        u = jax.random.uniform(key, shape + (self.psi_dim,))
+        cont = low + u * (high - low)
+        disc = jnp.floor(low + u * (high - low + 1.0))
+        return jnp.where(jnp.asarray(self.psi_discrete), jnp.minimum(disc, high), cont)
+
+    def clip_psi(self, psi: jax.Array) -> jax.Array:
+        """Clip into the gene ranges; round discrete genes (works inside jit)."""
+        psi = jnp.clip(psi, self.psi_low, self.psi_high)
+        return jnp.where(jnp.asarray(self.psi_discrete), jnp.round(psi), psi)
+
+
+class Env(abc.ABC):
+    """Base class of every game. Subclasses are frozen dataclasses whose fields are
+    the game's configuration (the ``overrides`` of :func:`envs_jax.make`)."""
+
+    spec: EnvSpec
+    name: ClassVar[str] = ""
+
+    # -- the contract -------------------------------------------------------
+    @abc.abstractmethod
+    def reset(self, key: jax.Array, psi: jax.Array) -> tuple[Any, jax.Array]:
+        """Start an episode of scenario ``psi``: ``(state, obs)``."""
+
+    @abc.abstractmethod
+    def step(self, key: jax.Array, state: Any, action: jax.Array):
+        """Advance one agent step: ``(state, obs, reward, done, info)``."""
+
+    @abc.abstractmethod
+    def ego_mask(self, psi: jax.Array) -> jax.Array:
+        """bool ``[num_agents]``: the agents the ego controls in scenario ``psi``."""
+
+    # -- helpers shared by all games -----------------------------------------
+    def check_psi(self, psi) -> jax.Array:
+        """Host-boundary check of ``psi``'s shape and dtype, then clip (jit-safe)."""
+        psi = _as_float_array(psi, "psi")
+        if psi.shape[-1:] != (self.spec.psi_dim,):
+            raise ValueError(
+                f"{self.spec.name}: psi must end in shape ({self.spec.psi_dim},) "
+                f"(genes {self.spec.gene_names}), got shape {tuple(psi.shape)}"
+            )
+        return self.spec.clip_psi(psi)
+
+    def check_action(self, action) -> jax.Array:
+        """Host-boundary check of an action batch's shape and dtype, then clip."""
+        action = _as_float_array(action, "action")
+        want = (self.spec.num_agents, self.spec.act_dim)
+        if action.shape[-2:] != want:
+            raise ValueError(
+                f"{self.spec.name}: action must end in shape {want} "
+                f"[num_agents, act_dim], got shape {tuple(action.shape)}"
+            )
+        return jnp.clip(action, -1.0, 1.0)
+
+
+def _as_float_array(x, what: str) -> jax.Array:
+    dtype = getattr(x, "dtype", None)
+    if dtype is None:
+        x = np.asarray(x)
+        dtype = x.dtype
+    if not (jnp.issubdtype(dtype, jnp.floating) or jnp.issubdtype(dtype, jnp.integer)):
+        raise TypeError(f"{what} must be a real-valued array, got dtype {dtype}")
+    return jnp.asarray(x, jnp.float32) if not jnp.issubdtype(dtype, jnp.floating) else x
+
+
+def side_outcome(ego_side: jax.Array, winner: jax.Array) -> jax.Array:
+    """Ego outcome from the winning side: ``winner`` is 0 or 1 for a side, -1 for
+    none (tie or still running). Returns +1, 0 or -1 as float32."""
+    return jnp.where(winner < 0, 0.0, jnp.where(winner == ego_side, 1.0, -1.0)).astype(
+        jnp.float32
+    )
