@@ -161,6 +161,4 @@ def _as_float_array(x, what: str) -> jax.Array:
 def side_outcome(ego_side: jax.Array, winner: jax.Array) -> jax.Array:
     """Ego outcome from the winning side: ``winner`` is 0 or 1 for a side, -1 for
     none (tie or still running). Returns +1, 0 or -1 as float32."""
-    return jnp.where(winner < 0, 0.0, jnp.where(winner == ego_side, 1.0, -1.0)).astype(
-        jnp.float32
-    )
+    return jnp.where(winner < 0, 0.0, jnp.where(winner == ego_side, 1.0, -1.0)).astype(jnp.float32)

@@ -1,9 +1,11 @@
 """Two-player continuous Pong (paper B.1).
 
-The field is the unit square. Paddles move vertically on the left (x = 0) and right
-(x = 1) edges; the ball's horizontal speed is constant (paper B.1), its vertical
-speed is set by the scenario and changed by where it meets a paddle ("spin"). A
-point is scored when the ball passes an edge; 300 steps without one is a tie.
+The field is the unit square, x centred on the net line (x in [-0.5, 0.5], so that
+mirroring the sides is an exact negation) and y in [0, 1]. Paddles move vertically
+on the left (x = -0.5) and right (x = 0.5) edges; the ball's horizontal speed is
+constant (paper B.1), its vertical speed is set by the scenario and changed by where
+it meets a paddle ("spin"). A point is scored when the ball passes an edge; 300
+steps without one is a tie.
 
 The constants are ours (the paper publishes none); they keep the game winnable and
 fair: the paddle is faster than the ball can ever move vertically, so a paddle that
@@ -46,7 +48,7 @@ SPIN = 0.5  # vy gained per unit of (hit offset / PADDLE_HALF), in MAX_BALL_VY
 
 @struct.dataclass
 class PongState:
-    ball: jax.Array  # [2] x, y in the absolute frame
+    ball: jax.Array  # [2] x in [-0.5, 0.5], y in [0, 1], absolute frame
     vel: jax.Array  # [2]
     paddles: jax.Array  # [2] y of left and right paddle
     t: jax.Array  # int32 steps taken
@@ -92,7 +94,7 @@ class Pong(Env):
         vx = jnp.where(psi[1] > 0.5, BALL_VX, -BALL_VX)
         vy = jnp.where(psi[2] > 0.5, 1.0, -1.0) * psi[0] * MAX_BALL_VY
         state = PongState(
-            ball=jnp.array([0.5, 0.5], jnp.float32),
+            ball=jnp.array([0.0, 0.5], jnp.float32),
             vel=jnp.stack([vx, vy]).astype(jnp.float32),
             paddles=jnp.array([0.5, 0.5], jnp.float32),
             t=jnp.zeros((), jnp.int32),
@@ -114,17 +116,17 @@ class Pong(Env):
         # A paddle returns the ball when the ball crosses its edge within reach.
         reach = PADDLE_HALF + BALL_RADIUS
         off_l, off_r = y - paddles[0], y - paddles[1]
-        hit_l = (x < 0.0) & (vx < 0.0) & (jnp.abs(off_l) <= reach)
-        hit_r = (x > 1.0) & (vx > 0.0) & (jnp.abs(off_r) <= reach)
+        hit_l = (x < -0.5) & (vx < 0.0) & (jnp.abs(off_l) <= reach)
+        hit_r = (x > 0.5) & (vx > 0.0) & (jnp.abs(off_r) <= reach)
         hit = hit_l | hit_r
         off = jnp.where(hit_l, off_l, off_r)
-        x = jnp.where(hit_l, -x, jnp.where(hit_r, 2.0 - x, x))
+        x = jnp.where(hit_l, -1.0 - x, jnp.where(hit_r, 1.0 - x, x))
         vy = jnp.where(hit, vy + SPIN * MAX_BALL_VY * off / PADDLE_HALF, vy)
         vy = jnp.clip(vy, -MAX_BALL_VY, MAX_BALL_VY)
         vx = jnp.where(hit, -vx, vx)
         t = state.t + 1
         # Side 0 (left) scores when the ball leaves on the right, and vice versa.
-        winner = jnp.where(x > 1.0, 0, jnp.where(x < 0.0, 1, -1))
+        winner = jnp.where(x > 0.5, 0, jnp.where(x < -0.5, 1, -1))
         terminated = winner >= 0
         truncated = (t >= self.max_steps) & ~terminated
         new = PongState(
@@ -149,7 +151,7 @@ class Pong(Env):
 
     @staticmethod
     def _obs(state: PongState) -> jax.Array:
-        bx, by = 2.0 * state.ball[0] - 1.0, 2.0 * state.ball[1] - 1.0
+        bx, by = 2.0 * state.ball[0], 2.0 * state.ball[1] - 1.0
         vx, vy = state.vel[0] / BALL_VX, state.vel[1] / MAX_BALL_VY
         p0, p1 = 2.0 * state.paddles[0] - 1.0, 2.0 * state.paddles[1] - 1.0
         left = jnp.stack([bx, by, vx, vy, p0, p1])

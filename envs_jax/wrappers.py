@@ -47,9 +47,7 @@ class AutoReset:
         k_step, k_reset = jax.random.split(key)
         env_state, obs, reward, done, info = self.env.step(k_step, state.env_state, action)
         fresh_state, fresh_obs = self.env.reset(k_reset, state.psi)
-        env_state = jax.tree.map(
-            lambda f, s: jnp.where(done, f, s), fresh_state, env_state
-        )
+        env_state = jax.tree.map(lambda f, s: jnp.where(done, f, s), fresh_state, env_state)
         info = dict(info)
         info["terminal_obs"] = obs
         obs = jnp.where(done, fresh_obs, obs)

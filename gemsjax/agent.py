@@ -1,0 +1,69 @@
+"""Trained policies outside the trainer: ``load_agent(run_dir).act(obs)``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+import envs_jax
+from gemsjax import checkpoint as ckpt
+from gemsjax.config import resolve
+from gemsjax.networks import Actor
+
+
+class Agent:
+    """A trained ego policy for one game. ``act`` takes observations as the game
+    gives them, ``[..., obs_dim]``, and returns actions ``[..., act_dim]`` in
+    [-1, 1]: the policy mean without a key, a Gaussian sample with one."""
+
+    def __init__(self, env_name: str, actor: Actor, params, seed: int):
+        self.env_name = env_name
+        self.spec = envs_jax.make(env_name).spec
+        self.actor = actor
+        self.params = params
+        self.seed = seed
+        self._mean = jax.jit(lambda p, o: actor.apply(p, o)[0])
+        self._sample = jax.jit(self._sample_impl)
+
+    def _sample_impl(self, params, obs, key):
+        mean, log_std = self.actor.apply(params, obs)
+        return jnp.clip(mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape), -1, 1)
+
+    def act(self, obs, key=None):
+        obs = jnp.asarray(obs, jnp.float32)
+        if obs.shape[-1] != self.spec.obs_dim:
+            raise ValueError(
+                f"{self.env_name} observations end in {self.spec.obs_dim} values, "
+                f"got shape {tuple(obs.shape)}"
+            )
+        if key is None:
+            return self._mean(self.params, obs)
+        return self._sample(self.params, obs, key)
+
+    def __repr__(self):
+        return f"Agent({self.env_name}, seed={self.seed})"
+
+
+def load_agent(run_dir, seed_index: int = 0) -> Agent:
+    """The final agent of a run (or, before it ends, its last checkpoint's ego)."""
+    run_dir = Path(run_dir)
+    cfg = resolve(ckpt.load_config(run_dir))
+    spec = envs_jax.make(cfg.env).spec
+    p = cfg.ppo
+    actor = Actor(spec.act_dim, p.hidden, p.activation, p.init_log_std)
+    one = actor.init(jax.random.PRNGKey(0), jnp.zeros((1, spec.obs_dim)))
+    template = jax.tree.map(lambda x: jnp.zeros((cfg.num_seeds,) + x.shape, x.dtype), one)
+    if (run_dir / ckpt.AGENT).is_file():
+        stacked = ckpt.load_agent_params(run_dir, cfg, template)
+    else:
+        from gemsjax import trainer
+
+        learner = trainer.make_learner(cfg)
+        states = trainer.init_states(learner, range(cfg.num_seeds))
+        stacked = ckpt.load_checkpoint(run_dir, cfg, states).params["actor"]
+    if not 0 <= seed_index < cfg.num_seeds:
+        raise ValueError(f"{run_dir} has {cfg.num_seeds} seed(s); seed_index {seed_index}")
+    params = jax.tree.map(lambda x: jnp.asarray(x[seed_index]), stacked)
+    return Agent(cfg.env, actor, params, cfg.seed + seed_index)

@@ -1,0 +1,204 @@
+"""Typed, frozen configuration of a training run.
+
+Defaults come from the paper (Table 8 for the learner, Table 9 for the curricula)
+where it gives them; ``None`` means "the game's default", filled in by
+:func:`resolve` (see ``GAME_DEFAULTS``). Every field is a ``train.py`` flag.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from typing import Any
+
+import envs_jax
+
+ALGORITHMS = ("gems",)
+"""Curricula ``--algo`` accepts (baselines and ablations register themselves in
+:mod:`gemsjax.curricula`)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """The strategy explorer: PPO with a Gaussian policy (paper C.2, C.3)."""
+
+    lr: float = 3e-4
+    """Adam learning rate (paper Table 8)."""
+    gamma: float = 0.98
+    """Discount factor (paper Table 8)."""
+    gae_lambda: float = 0.95
+    """GAE lambda (Schulman et al. 2016's common default)."""
+    clip_eps: float = 0.2
+    """PPO ratio clipping."""
+    vf_coef: float = 0.5
+    """Weight of the value loss."""
+    ent_coef: float = 0.0
+    """Weight of the entropy bonus."""
+    max_grad_norm: float = 0.5
+    """Global gradient-norm clip."""
+    update_epochs: int = 4
+    """Passes over each rollout's data."""
+    num_minibatches: int = 4
+    """Minibatches per pass."""
+    hidden: tuple[int, ...] | None = None
+    """Hidden layer widths of actor and critic; None: the game's (paper C.2: 256x256,
+    Ant 128x128)."""
+    activation: str | None = None
+    """'relu' or 'tanh'; None: the game's (paper C.2: ReLU, Ant tanh)."""
+    init_log_std: float = -0.5
+    """Initial log standard deviation of the Gaussian policy."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """A training run: the game, the curriculum method, the budget and the learner."""
+
+    env: str = "pong"
+    """Game: one of envs_jax.registered()."""
+    algo: str = "gems"
+    """Curriculum method."""
+    steps: int = 1_000_000
+    """Budget of trained env steps per seed (paper: 7e6; 3.5e6 SimpleAdversary)."""
+    seed: int = 0
+    """Seed of the first run; run i uses seed + i."""
+    num_seeds: int = 1
+    """Independent runs trained at once in one vmapped program."""
+    out: str | None = None
+    """Run folder; None: runs/<env>-<algo>-<time>."""
+    resume: str | None = None
+    """Resume the run in this folder from its last good checkpoint."""
+    scenarios: int | None = None
+    """Curriculum size M_train (paper Table 9: 200; 300 for ACM and Ant)."""
+    envs_per_scenario: int = 1
+    """Parallel envs that play each scenario (the batch is scenarios x this)."""
+    rollout_len: int | None = None
+    """Env steps between PPO updates; None: the game's (100; 25 SimpleAdversary)."""
+    rollouts_per_epoch: int | None = None
+    """PPO updates per epoch; None: enough steps for every scenario to finish an
+    episode (ceil(max_steps / rollout_len))."""
+    mutation_rate: float = 0.1
+    """Probability that a child is crossed with a random scenario (Table 9)."""
+    genopt_rows: int = 16
+    """L_max: rows of a GenOpt action table."""
+    library_capacity: int = 256
+    """Checkpoints kept in the opponent library (a ring: the oldest is replaced)."""
+    epochs_per_chunk: int = 5
+    """Epochs per compiled call (between progress lines and checkpoints)."""
+    log_every_chunks: int = 1
+    """Print a progress line every this many chunks."""
+    quiet: bool = False
+    """No progress lines."""
+    ppo: PPOConfig = PPOConfig()
+
+    # -- derived sizes ---------------------------------------------------------
+    @property
+    def batch_envs(self) -> int:
+        return self.scenarios * self.envs_per_scenario
+
+    @property
+    def steps_per_epoch(self) -> int:
+        """Trained env steps per epoch per seed."""
+        return self.batch_envs * self.rollout_len * self.rollouts_per_epoch
+
+    @property
+    def num_epochs(self) -> int:
+        return max(1, math.ceil(self.steps / self.steps_per_epoch))
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=True)
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> TrainConfig:
+        d = dict(d)
+        ppo = dict(d.pop("ppo", {}))
+        if ppo.get("hidden") is not None:
+            ppo["hidden"] = tuple(ppo["hidden"])
+        known = {f.name for f in dataclasses.fields(TrainConfig)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown configuration field(s): {sorted(unknown)}")
+        return TrainConfig(**d, ppo=PPOConfig(**ppo))
+
+
+GAME_DEFAULTS: dict[str, dict[str, Any]] = {
+    # Paper Table 9 curriculum sizes; C.2 network shapes; rollout lengths ours.
+    "pong": dict(scenarios=200, rollout_len=100, hidden=(256, 256), activation="relu"),
+    "volley": dict(scenarios=200, rollout_len=100, hidden=(256, 256), activation="relu"),
+    "simple_adversary": dict(scenarios=200, rollout_len=25, hidden=(256, 256), activation="relu"),
+    "ant_sumo": dict(scenarios=300, rollout_len=100, hidden=(128, 128), activation="tanh"),
+    "acm": dict(scenarios=300, rollout_len=100, hidden=(256, 256), activation="relu"),
+}
+
+
+def resolve(config: TrainConfig) -> TrainConfig:
+    """Fill the game defaults and check every setting; raises ``ValueError`` with a
+    clear message, before anything is compiled."""
+    from gemsjax import curricula
+
+    if config.env not in envs_jax.registered():
+        raise ValueError(
+            f"unknown game {config.env!r}; known games: {', '.join(envs_jax.registered())}"
+        )
+    if config.algo not in curricula.registered():
+        raise ValueError(
+            f"unknown algorithm {config.algo!r}; known: {', '.join(curricula.registered())}"
+        )
+    game = GAME_DEFAULTS.get(config.env, GAME_DEFAULTS["pong"])
+    spec = envs_jax.make(config.env).spec
+    rollout_len = config.rollout_len or min(game["rollout_len"], spec.max_steps)
+    ppo = dataclasses.replace(
+        config.ppo,
+        hidden=tuple(config.ppo.hidden or game["hidden"]),
+        activation=config.ppo.activation or game["activation"],
+    )
+    cfg = dataclasses.replace(
+        config,
+        scenarios=config.scenarios if config.scenarios is not None else game["scenarios"],
+        rollout_len=rollout_len,
+        rollouts_per_epoch=config.rollouts_per_epoch or math.ceil(spec.max_steps / rollout_len),
+        ppo=ppo,
+    )
+    _check(cfg, spec)
+    return cfg
+
+
+def _check(c: TrainConfig, spec) -> None:
+    def need(ok: bool, msg: str):
+        if not ok:
+            raise ValueError(msg)
+
+    need(c.steps >= 1, f"--steps must be >= 1, got {c.steps}")
+    need(c.num_seeds >= 1, f"--num-seeds must be >= 1, got {c.num_seeds}")
+    need(c.scenarios >= 1, f"--scenarios (the curriculum size) must be >= 1, got {c.scenarios}")
+    need(c.envs_per_scenario >= 1, f"--envs-per-scenario must be >= 1, got {c.envs_per_scenario}")
+    need(c.rollout_len >= 1, f"--rollout-len must be >= 1, got {c.rollout_len}")
+    need(c.rollouts_per_epoch >= 1, "--rollouts-per-epoch must be >= 1")
+    need(
+        c.rollout_len * c.rollouts_per_epoch >= spec.max_steps,
+        f"an epoch of {c.rollout_len * c.rollouts_per_epoch} steps per env is shorter than "
+        f"{c.env}'s episode limit ({spec.max_steps}): some scenarios would finish no "
+        "episode; raise --rollout-len or --rollouts-per-epoch",
+    )
+    need(0.0 <= c.mutation_rate <= 1.0, f"--mutation-rate must be in [0, 1], got {c.mutation_rate}")
+    need(c.genopt_rows >= 1, f"--genopt-rows must be >= 1, got {c.genopt_rows}")
+    need(c.library_capacity >= 1, f"--library-capacity must be >= 1, got {c.library_capacity}")
+    need(c.epochs_per_chunk >= 1, "--epochs-per-chunk must be >= 1")
+    need(c.log_every_chunks >= 1, "--log-every-chunks must be >= 1")
+    p = c.ppo
+    need(p.lr > 0, f"--ppo.lr must be > 0, got {p.lr}")
+    need(0.0 <= p.gamma <= 1.0, f"--ppo.gamma must be in [0, 1], got {p.gamma}")
+    need(0.0 <= p.gae_lambda <= 1.0, f"--ppo.gae-lambda must be in [0, 1], got {p.gae_lambda}")
+    need(p.clip_eps > 0, "--ppo.clip-eps must be > 0")
+    need(p.update_epochs >= 1, "--ppo.update-epochs must be >= 1")
+    need(p.num_minibatches >= 1, "--ppo.num-minibatches must be >= 1")
+    n = c.batch_envs * c.rollout_len * spec.team_size
+    need(
+        n % p.num_minibatches == 0,
+        f"a rollout's {n} ego samples do not split into {p.num_minibatches} minibatches",
+    )
+    need(all(h >= 1 for h in p.hidden), f"--ppo.hidden widths must be >= 1, got {p.hidden}")
+    need(
+        p.activation in ("relu", "tanh"),
+        f"--ppo.activation must be relu or tanh, got {p.activation!r}",
+    )

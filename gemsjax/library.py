@@ -1,0 +1,50 @@
+"""The opponent library: past ego policies in one fixed-capacity stacked buffer.
+
+Only the actor's parameters are stored (an opponent never needs the critic). The
+buffer is a ring: once ``capacity`` checkpoints are in, each new one replaces the
+oldest. A scenario's opponent gene ``i_pi = k >= 1`` names the k-th *slot*
+(``k - 1`` in the arrays), so with a full ring an old gene plays whichever
+checkpoint now sits in its slot.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class Library:
+    params: Any  # actor parameters, every leaf with a leading [capacity] axis
+    size: jax.Array  # int32: slots filled (<= capacity)
+    added: jax.Array  # int32: checkpoints ever added (next slot = added % capacity)
+
+    @property
+    def capacity(self) -> int:
+        return jax.tree.leaves(self.params)[0].shape[0]
+
+
+def init_library(actor_params, capacity: int) -> Library:
+    """A library holding ``actor_params`` as its first checkpoint."""
+    params = jax.tree.map(lambda x: jnp.broadcast_to(x, (capacity,) + x.shape).copy(), actor_params)
+    return Library(params, jnp.ones((), jnp.int32), jnp.ones((), jnp.int32))
+
+
+def add(library: Library, actor_params) -> Library:
+    slot = library.added % library.capacity
+    params = jax.tree.map(lambda buf, x: buf.at[slot].set(x), library.params, actor_params)
+    return Library(
+        params,
+        jnp.minimum(library.size + 1, library.capacity),
+        library.added + 1,
+    )
+
+
+def gather(library: Library, opponent: jax.Array):
+    """Parameters for opponent genes ``opponent`` (any shape; 0, GenOpt, maps to slot
+    0, whose result the caller discards)."""
+    slot = jnp.clip(opponent - 1, 0, library.capacity - 1)
+    return jax.tree.map(lambda buf: buf[slot], library.params)
