@@ -163,3 +163,6 @@ def tracking_action(obs: jax.Array, gain: float = 20.0) -> jax.Array:
     """Scripted player: move the own paddle toward the ball's height. ``obs``:
     ``[..., 6]`` (any agent's own view); returns ``[..., 1]`` in [-1, 1]."""
     return jnp.clip(gain * (obs[..., 1:2] - obs[..., 4:5]), -1.0, 1.0)
+
+
+scripted_action = tracking_action  # the game's hand-written player (gemsjax.evaluation)

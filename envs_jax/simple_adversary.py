@@ -196,3 +196,16 @@ def _norm(v: jax.Array) -> jax.Array:
     sq = jnp.sum(v * v, axis=-1)
     pos = sq > 0.0
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+
+
+def scripted_action(obs: jax.Array, gain: float = 2.0) -> jax.Array:
+    """Scripted player for either role (``obs``: ``[..., 11]``, own view): a good
+    agent heads for the goal; the adversary, which cannot see the goal, heads for
+    the nearer landmark. Returns ``[..., 2]`` in [-1, 1]."""
+    adversary = obs[..., 10:11] > 0.5
+    lm0, lm1 = obs[..., 2:4], obs[..., 4:6]
+    nearer = jnp.where(
+        jnp.sum(lm0 * lm0, -1, keepdims=True) <= jnp.sum(lm1 * lm1, -1, keepdims=True), lm0, lm1
+    )
+    target = jnp.where(adversary, nearer, obs[..., 0:2])
+    return jnp.clip(gain * target, -1.0, 1.0)

@@ -1,0 +1,202 @@
+"""The trainer end to end: learning on a small budget, exact resume, the run
+folder, bad input before compilation, the NaN guard, load_agent."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import train as train_cli
+from gemsjax import evaluation, load_agent, trainer
+from gemsjax.checkpoint import CHECKPOINT, RunError, atomic_write
+from gemsjax.config import PPOConfig, TrainConfig, resolve
+from gemsjax.run import TrainingDiverged, train
+
+SMALL = TrainConfig(
+    env="pong",
+    scenarios=16,
+    rollout_len=75,
+    steps=16 * 300 * 4,
+    epochs_per_chunk=2,
+    quiet=True,
+    ppo=PPOConfig(hidden=(32, 32), num_minibatches=2, update_epochs=2),
+)
+
+
+def test_team_slots_pads_sides():
+    mask = jnp.array([[True, False, False], [False, True, True]])
+    ego_idx, ego_valid, opp_idx, opp_valid = trainer.team_slots(mask, 2)
+    np.testing.assert_array_equal(ego_idx, [[0, 1], [1, 2]])
+    np.testing.assert_array_equal(ego_valid, [[True, False], [True, True]])
+    np.testing.assert_array_equal(opp_idx, [[1, 2], [0, 1]])
+    np.testing.assert_array_equal(opp_valid, [[True, True], [True, False]])
+
+
+@pytest.mark.slow
+def test_learns_to_beat_random_paddle(tmp_path):
+    cfg = dataclasses.replace(
+        SMALL,
+        scenarios=64,
+        envs_per_scenario=2,
+        rollout_len=100,
+        steps=400_000,
+        epochs_per_chunk=100,
+        out=str(tmp_path / "run"),
+        ppo=PPOConfig(hidden=(64, 64)),
+    )
+    run_dir = train(cfg)
+    agent = load_agent(run_dir)
+    untrained = trainer.init_state(trainer.make_learner(resolve(cfg)), jax.random.PRNGKey(0))
+    rand = evaluation.random_policy(1)
+    before = evaluation.evaluate_against(
+        "pong", agent.actor, untrained.params["actor"], rand, 400
+    ).wtl()
+    after = evaluation.evaluate_against("pong", agent.actor, agent.params, rand, 400).wtl()
+    assert after[0] >= 0.8, (before, after)
+    assert after[0] >= before[0] + 0.25, (before, after)
+    rows = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]
+    assert rows[-1]["env_steps"] >= 400_000 and rows[-1]["library_size"] == len(rows) + 1
+
+
+def test_run_folder_metrics_and_agent(tmp_path):
+    run_dir = train(dataclasses.replace(SMALL, out=str(tmp_path / "r"), num_seeds=2))
+    for name in ("config.json", "metrics.jsonl", "checkpoint.msgpack", "agent.msgpack"):
+        assert (run_dir / name).is_file()
+    rows = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]
+    assert len(rows) == 2 * 4 and {r["seed"] for r in rows} == {0, 1}
+    keys = {
+        "env_steps",
+        "steps_per_s",
+        "win_rate",
+        "tie_rate",
+        "loss_rate",
+        "mean_regret",
+        "policy_loss",
+        "value_loss",
+        "entropy",
+        "library_size",
+        "genopt_share",
+    }
+    assert keys <= set(rows[0])
+    for r in rows:
+        assert abs(r["win_rate"] + r["tie_rate"] + r["loss_rate"] - 1) < 1e-5
+        assert r["mean_regret"] >= 0 and 0 <= r["genopt_share"] <= 1
+    a0, a1 = load_agent(run_dir, 0), load_agent(run_dir, 1)
+    obs = jax.random.normal(jax.random.PRNGKey(0), (5, 7, 6))
+    act = a0.act(obs)
+    assert act.shape == (5, 7, 1) and np.all(np.abs(np.asarray(act)) <= 1)
+    np.testing.assert_array_equal(act, a0.act(obs))  # deterministic without a key
+    assert not np.allclose(act, a1.act(obs))  # seeds differ
+    sampled = a0.act(obs, jax.random.PRNGKey(1))
+    assert sampled.shape == act.shape and not np.allclose(sampled, act)
+    with pytest.raises(ValueError, match="observations end in 6"):
+        a0.act(np.zeros((3, 5)))
+
+
+def _params(run_dir):
+    learner = trainer.make_learner(
+        resolve(TrainConfig.from_dict(json.loads((run_dir / "config.json").read_text())))
+    )
+    from gemsjax import checkpoint
+
+    cfg = checkpoint.load_config(run_dir)
+    states = trainer.init_states(learner, range(cfg.num_seeds))
+    return checkpoint.load_checkpoint(run_dir, resolve(cfg), states)
+
+
+def test_resume_matches_uninterrupted_run(tmp_path):
+    full = train(dataclasses.replace(SMALL, out=str(tmp_path / "full")))
+    part_cfg = dataclasses.replace(SMALL, out=str(tmp_path / "part"), steps=16 * 300 * 1)
+    part = train(part_cfg)
+    # a crash mid-write leaves a stray temporary file and the last good checkpoint
+    (part / f".{CHECKPOINT}.tmp-999").write_bytes(b"half a checkpoint")
+    train(dataclasses.replace(SMALL, resume=str(part), steps=SMALL.steps))
+    a, b = _params(full), _params(part)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    rows_a = [json.loads(s) for s in open(full / "metrics.jsonl")]
+    rows_b = [json.loads(s) for s in open(part / "metrics.jsonl")]
+    assert len(rows_a) == len(rows_b) == 4
+    for ra, rb in zip(rows_a, rows_b, strict=True):
+        ra.pop("steps_per_s"), rb.pop("steps_per_s")
+        assert ra == rb
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(env="tennis"), "unknown game 'tennis'"),
+        (dict(algo="magic"), "unknown algorithm 'magic'"),
+        (dict(scenarios=0), "curriculum size"),
+        (dict(mutation_rate=1.5), "mutation-rate must be in"),
+        (dict(rollout_len=10, rollouts_per_epoch=2), "shorter than"),
+        (dict(ppo=PPOConfig(gamma=2.0)), "gamma"),
+    ],
+)
+def test_bad_settings_fail_before_compiling(tmp_path, change, message):
+    with pytest.raises(ValueError, match=message):
+        train(dataclasses.replace(SMALL, out=str(tmp_path / "x"), **change))
+    assert not (tmp_path / "x").exists()
+
+
+def test_bad_resume_folders(tmp_path):
+    with pytest.raises(RunError, match="no such run folder"):
+        train(dataclasses.replace(SMALL, resume=str(tmp_path / "missing")))
+    (tmp_path / "foreign").mkdir()
+    (tmp_path / "foreign" / "notes.txt").write_text("hi")
+    with pytest.raises(RunError, match="not a gemsjax run"):
+        train(dataclasses.replace(SMALL, resume=str(tmp_path / "foreign")))
+    with pytest.raises(RunError, match="not empty"):
+        train(dataclasses.replace(SMALL, out=str(tmp_path / "foreign")))
+    run = train(dataclasses.replace(SMALL, out=str(tmp_path / "ok"), steps=4800))
+    good = (run / CHECKPOINT).read_bytes()
+    atomic_write(run / CHECKPOINT, good[: len(good) // 2])
+    with pytest.raises(RunError, match="corrupt"):
+        train(dataclasses.replace(SMALL, resume=str(run)))
+    flipped = bytearray(good)
+    flipped[-20] ^= 0xFF
+    atomic_write(run / CHECKPOINT, bytes(flipped))
+    with pytest.raises(RunError, match="corrupt"):
+        train(dataclasses.replace(SMALL, resume=str(run)))
+
+
+def test_cli_reports_errors_without_traceback(tmp_path, capsys):
+    assert train_cli.main(["--env", "tennis", "--out", str(tmp_path / "y")]) == 2
+    assert "unknown game 'tennis'" in capsys.readouterr().err
+    assert train_cli.main(["--mutation-rate", "-1", "--out", str(tmp_path / "y")]) == 2
+
+
+def test_nan_stops_and_keeps_last_checkpoint(tmp_path, monkeypatch):
+    real = trainer.make_chunk
+
+    def poisoned(learner, n):
+        fn = real(learner, n)
+
+        class Wrapped:
+            def lower(self, states):
+                compiled = fn.lower(states).compile()
+
+                class C:
+                    def compile(self):
+                        def run(states):
+                            s, m = compiled(states)
+                            return s, m._replace(value_loss=m.value_loss * jnp.nan)
+
+                        return run
+
+                return C()
+
+        return Wrapped()
+
+    monkeypatch.setattr(trainer, "make_chunk", poisoned)
+    out = tmp_path / "nan"
+    with pytest.raises(TrainingDiverged, match="non-finite value_loss"):
+        train(dataclasses.replace(SMALL, out=str(out)))
+    before = (out / CHECKPOINT).read_bytes()
+    monkeypatch.setattr(trainer, "make_chunk", real)
+    states = _params(out)
+    assert int(np.asarray(states.epoch)[0]) == 0  # the initial checkpoint, untouched
+    assert (out / CHECKPOINT).read_bytes() == before
