@@ -14,10 +14,6 @@ from typing import Any
 
 import envs_jax
 
-ALGORITHMS = ("gems",)
-"""Curricula ``--algo`` accepts (baselines and ablations register themselves in
-:mod:`gemsjax.curricula`)."""
-
 
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
@@ -48,6 +44,35 @@ class PPOConfig:
     """'relu' or 'tanh'; None: the game's (paper C.2: ReLU, Ant tanh)."""
     init_log_std: float = -0.5
     """Initial log standard deviation of the Gaussian policy."""
+
+
+@dataclasses.dataclass(frozen=True)
+class BaselineConfig:
+    """Hyperparameters of the paper's baselines (Table 9, appendix D); ``None``
+    means the game's value from Table 9."""
+
+    psro_match_times: int | None = None
+    """PSRO: games per payoff-matrix entry (Table 9: 30; 10 for ACM and Ant)."""
+    psro_solver_iters: int = 2000
+    """PSRO: iterations of the meta-solver (regret matching, average strategy)."""
+    gc_eval_size: int | None = None
+    """GC: evaluation set size N_E (Table 9: 200; 300 for ACM and Ant)."""
+    spdl_penalty: float | None = None
+    """SPDL: penalty proportion zeta (Table 9: 1; 0.1 for ACM and Ant)."""
+    spdl_offset: int = 20
+    """SPDL: teacher updates before the KL penalty is on (Table 9)."""
+    spdl_max_kl: float = 0.05
+    """SPDL: trust region KL(p_old || p_new) of one teacher update (Klink et al.)."""
+    maestro_exploration: float = 0.1
+    """MAESTRO: co-player exploration coefficient lambda (Table 9)."""
+    maestro_buffer: int = 1000
+    """MAESTRO: level buffer capacity per co-player (Table 9)."""
+    plr_replay_prob: float = 0.5
+    """PLR: probability of replaying a buffered level instead of a new one."""
+    plr_temperature: float = 0.3
+    """PLR: rank prioritisation temperature beta."""
+    plr_staleness: float = 0.3
+    """PLR: staleness mixing rho."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,6 +115,7 @@ class TrainConfig:
     quiet: bool = False
     """No progress lines."""
     ppo: PPOConfig = PPOConfig()
+    baselines: BaselineConfig = BaselineConfig()
 
     # -- derived sizes ---------------------------------------------------------
     @property
@@ -114,20 +140,24 @@ class TrainConfig:
         ppo = dict(d.pop("ppo", {}))
         if ppo.get("hidden") is not None:
             ppo["hidden"] = tuple(ppo["hidden"])
+        baselines = dict(d.pop("baselines", {}))
         known = {f.name for f in dataclasses.fields(TrainConfig)}
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"unknown configuration field(s): {sorted(unknown)}")
-        return TrainConfig(**d, ppo=PPOConfig(**ppo))
+        return TrainConfig(**d, ppo=PPOConfig(**ppo), baselines=BaselineConfig(**baselines))
 
 
+_SMALL_GAME = dict(scenarios=200, hidden=(256, 256), activation="relu", match_times=30, penalty=1.0)
+_BIG_GAME = dict(scenarios=300, hidden=(256, 256), activation="relu", match_times=10, penalty=0.1)
 GAME_DEFAULTS: dict[str, dict[str, Any]] = {
-    # Paper Table 9 curriculum sizes; C.2 network shapes; rollout lengths ours.
-    "pong": dict(scenarios=200, rollout_len=100, hidden=(256, 256), activation="relu"),
-    "volley": dict(scenarios=200, rollout_len=100, hidden=(256, 256), activation="relu"),
-    "simple_adversary": dict(scenarios=200, rollout_len=25, hidden=(256, 256), activation="relu"),
-    "ant_sumo": dict(scenarios=300, rollout_len=100, hidden=(128, 128), activation="tanh"),
-    "acm": dict(scenarios=300, rollout_len=100, hidden=(256, 256), activation="relu"),
+    # Paper Table 9 (curriculum size, PSRO match times, SPDL penalty proportion),
+    # C.2 (network shapes); rollout lengths are ours.
+    "pong": dict(_SMALL_GAME, rollout_len=100),
+    "volley": dict(_SMALL_GAME, rollout_len=100),
+    "simple_adversary": dict(_SMALL_GAME, rollout_len=25),
+    "ant_sumo": dict(_BIG_GAME, rollout_len=100, hidden=(128, 128), activation="tanh"),
+    "acm": dict(_BIG_GAME, rollout_len=100),
 }
 
 
@@ -152,9 +182,18 @@ def resolve(config: TrainConfig) -> TrainConfig:
         hidden=tuple(config.ppo.hidden or game["hidden"]),
         activation=config.ppo.activation or game["activation"],
     )
+    b = config.baselines
+    scenarios = config.scenarios if config.scenarios is not None else game["scenarios"]
+    baselines = dataclasses.replace(
+        b,
+        psro_match_times=b.psro_match_times or game["match_times"],
+        gc_eval_size=b.gc_eval_size or scenarios,
+        spdl_penalty=b.spdl_penalty if b.spdl_penalty is not None else game["penalty"],
+    )
     cfg = dataclasses.replace(
         config,
-        scenarios=config.scenarios if config.scenarios is not None else game["scenarios"],
+        scenarios=scenarios,
+        baselines=baselines,
         rollout_len=rollout_len,
         rollouts_per_epoch=config.rollouts_per_epoch or math.ceil(spec.max_steps / rollout_len),
         ppo=ppo,
@@ -185,6 +224,18 @@ def _check(c: TrainConfig, spec) -> None:
     need(c.library_capacity >= 1, f"--library-capacity must be >= 1, got {c.library_capacity}")
     need(c.epochs_per_chunk >= 1, "--epochs-per-chunk must be >= 1")
     need(c.log_every_chunks >= 1, "--log-every-chunks must be >= 1")
+    b = c.baselines
+    need(b.psro_match_times >= 1, "--baselines.psro-match-times must be >= 1")
+    need(b.psro_solver_iters >= 1, "--baselines.psro-solver-iters must be >= 1")
+    need(b.gc_eval_size >= 1, "--baselines.gc-eval-size must be >= 1")
+    need(b.spdl_penalty >= 0, "--baselines.spdl-penalty must be >= 0")
+    need(b.spdl_offset >= 0, "--baselines.spdl-offset must be >= 0")
+    need(b.spdl_max_kl > 0, "--baselines.spdl-max-kl must be > 0")
+    need(0 <= b.maestro_exploration <= 1, "--baselines.maestro-exploration must be in [0, 1]")
+    need(b.maestro_buffer >= 1, "--baselines.maestro-buffer must be >= 1")
+    for name in ("plr_replay_prob", "plr_staleness"):
+        need(0 <= getattr(b, name) <= 1, f"--baselines.{name.replace('_', '-')} must be in [0, 1]")
+    need(b.plr_temperature > 0, "--baselines.plr-temperature must be > 0")
     p = c.ppo
     need(p.lr > 0, f"--ppo.lr must be > 0, got {p.lr}")
     need(0.0 <= p.gamma <= 1.0, f"--ppo.gamma must be in [0, 1], got {p.gamma}")

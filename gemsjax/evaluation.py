@@ -82,6 +82,19 @@ def actor_policy(actor, params, deterministic: bool = True) -> Policy:
     return policy
 
 
+def batched_actor_policy(actor, params, deterministic: bool = True) -> Policy:
+    """One actor per game: ``params`` has a leading ``[G]`` axis matching the
+    observations ``[G, ..., obs_dim]`` (library checkpoints as opponents)."""
+
+    def policy(obs, key):
+        mean, log_std = jax.vmap(actor.apply)(params, obs)
+        if deterministic:
+            return mean
+        return mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+
+    return policy
+
+
 def random_policy(act_dim: int) -> Policy:
     def policy(obs, key):
         return jax.random.uniform(key, obs.shape[:-1] + (act_dim,), minval=-1.0, maxval=1.0)

@@ -28,7 +28,7 @@ from flax import struct
 import envs_jax
 from gemsjax import genopt, library, ppo
 from gemsjax.config import TrainConfig
-from gemsjax.curricula.base import Curriculum
+from gemsjax.curricula.base import Curriculum, EpochResults, Tools
 from gemsjax.networks import Actor, Critic, sample_action
 
 
@@ -77,10 +77,10 @@ def make_learner(config: TrainConfig, curriculum: Curriculum | None = None) -> L
 
     base_env = envs_jax.make(config.env)
     spec = base_env.spec
-    cur = curriculum or curricula.make(config.algo, config, spec)
     p = config.ppo
     actor = Actor(spec.act_dim, p.hidden, p.activation, p.init_log_std)
     critic = Critic(p.hidden, p.activation)
+    cur = curriculum or curricula.make(config.algo, config, Tools(base_env, actor))
     return Learner(config, envs_jax.AutoReset(base_env), cur, actor, critic, ppo.make_optimizer(p))
 
 
@@ -97,7 +97,7 @@ def init_state(learner: Learner, key: jax.Array) -> TrainState:
         params=params,
         opt_state=learner.tx.init(params),
         library=lib,
-        curriculum=learner.curriculum.init(k_cur, lib.size),
+        curriculum=learner.curriculum.init(k_cur, lib),
         key=key,
         epoch=jnp.zeros((), jnp.int32),
         env_steps=jnp.zeros((), jnp.int32),
@@ -140,6 +140,11 @@ def _epoch(learner: Learner, ts: TrainState):
     reset_keys = jax.random.split(k_reset, M * E).reshape(M, E, -1)
     env_state, obs = jax.vmap(jax.vmap(env.reset))(reset_keys, psi)
     ego_idx, ego_valid, opp_idx, opp_valid = team_slots(jax.vmap(env.ego_mask)(sc.psi), T)
+    # The ego critic's value of each scenario's first observation (SPDL's V(c)).
+    first_obs = _take_agents(obs[:, :1], ego_idx)[:, 0]  # [M, T, D]
+    init_value = (learner.critic.apply(ts.params["critic"], first_obs) * ego_valid).sum(
+        -1
+    ) / jnp.maximum(ego_valid.sum(-1), 1)
     # One-hot seat maps [M, T, N] to scatter per-side actions back onto agents.
     ego_seats = jax.nn.one_hot(ego_idx, N) * ego_valid[..., None]
     opp_seats = jax.nn.one_hot(opp_idx, N) * opp_valid[..., None]
@@ -218,7 +223,8 @@ def _epoch(learner: Learner, ts: TrainState):
     steps_per_scenario = cfg.rollout_len * cfg.rollouts_per_epoch * E
     regret = regret_sum / (steps_per_scenario * jnp.maximum(ego_valid.sum(1), 1))
     lib = library.add(ts.library, params["actor"])
-    new_cur = cur.update(k_cur, ts.curriculum, outcome, regret, lib.size)
+    results = EpochResults(outcome, regret, init_value, episodes, lib, params)
+    new_cur = cur.update(k_cur, ts.curriculum, results)
     total_eps = jnp.maximum(episodes.sum(), 1.0)
     parts = jax.tree.map(jnp.mean, parts)
     env_steps = ts.env_steps + cfg.steps_per_epoch

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from gemsjax.curricula.base import Curriculum
+from gemsjax.curricula.base import Curriculum, EpochResults, Tools
 
 _BUILDERS: dict[str, Callable] = {}
 
@@ -21,19 +21,21 @@ def registered() -> list[str]:
     return sorted(_BUILDERS)
 
 
-def make(name: str, config, env_spec) -> Curriculum:
+def make(name: str, config, tools: Tools) -> Curriculum:
+    """Build method ``name`` for a resolved ``TrainConfig``; ``tools`` gives the game
+    and the actor module. A builder is ``(config, tools) -> Curriculum``."""
     if name not in _BUILDERS:
         raise ValueError(f"unknown algorithm {name!r}; known: {', '.join(registered())}")
-    return _BUILDERS[name](config, env_spec)
+    return _BUILDERS[name](config, tools)
 
 
-def _genome_spec(config, env_spec):
+def genome_spec(config, tools: Tools):
     from gemsjax import genome
 
-    return genome.GenomeSpec.from_env_spec(env_spec, l_max=config.genopt_rows)
+    return genome.GenomeSpec.from_env_spec(tools.env.spec, l_max=config.genopt_rows)
 
 
-def _genetic_config(config, **switches):
+def genetic_config(config, **switches):
     from gemsjax import genetic
 
     return genetic.GeneticConfig(
@@ -42,10 +44,24 @@ def _genetic_config(config, **switches):
 
 
 @register("gems")
-def _gems(config, env_spec):
+def _gems(config, tools):
     from gemsjax.curricula.gems import GEMS
 
-    return GEMS(_genome_spec(config, env_spec), _genetic_config(config))
+    return GEMS(genome_spec(config, tools), genetic_config(config))
 
 
-__all__ = ["Curriculum", "make", "register", "registered"]
+@register("fsp")
+def _fsp(config, tools):
+    from gemsjax.curricula.fsp import DomainRandomised
+
+    return DomainRandomised(genome_spec(config, tools), config.scenarios, "uniform")
+
+
+@register("selfplay")
+def _selfplay(config, tools):
+    from gemsjax.curricula.fsp import DomainRandomised
+
+    return DomainRandomised(genome_spec(config, tools), config.scenarios, "latest")
+
+
+__all__ = ["Curriculum", "EpochResults", "Tools", "make", "register", "registered"]

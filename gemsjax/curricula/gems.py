@@ -16,15 +16,21 @@ class GEMS(Curriculum):
     config: genetic.GeneticConfig
     genopt_zero_action: bool = False
 
-    def init(self, key, library_size):
+    def init(self, key, library):
         return genome.random_scenarios(
-            key, self.spec, self.config.m_train, library_size, self.config.allow_genopt
+            key, self.spec, self.config.m_train, library.size, self.config.allow_genopt
         )
 
     def scenarios(self, state):
         return state
 
-    def update(self, key, state, outcome, regret, library_size):
+    def update(self, key, state, results):
         return genetic.next_generation(
-            key, state, outcome, regret, self.config, library_size, self.spec
+            key,
+            state,
+            results.outcome,
+            results.regret,
+            self.config,
+            results.library.size,
+            self.spec,
         )
