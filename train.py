@@ -4,6 +4,7 @@
     python train.py --env volley --steps 7000000 --num-seeds 3
     python train.py --resume runs/pong-gems-20261212-101500
     python train.py --help                # every option, explained
+    python train.py eval RUN_DIR [RUN_DIR ...]   # round robin between trained runs
 
 Results go to the run folder (config.json, metrics.jsonl, checkpoint.msgpack,
 agent.msgpack); use them with ``gemsjax.load_agent(run_dir)``.
@@ -21,6 +22,11 @@ from gemsjax.run import TrainingDiverged, train
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["eval"]:
+        from gemsjax.eval_cli import main as eval_main
+
+        return eval_main(argv[1:])
     config = tyro.cli(TrainConfig, args=argv, description=__doc__)
     try:
         train(config)
