@@ -8,8 +8,10 @@ it meets a paddle ("spin"). A point is scored when the ball passes an edge; 300
 steps without one is a tie.
 
 The constants are ours (the paper publishes none); they keep the game winnable and
-fair: the paddle is faster than the ball can ever move vertically, so a paddle that
-tracks the ball returns every serve (``tests/test_pong.py`` checks it).
+fair: the paddle is faster than any serve moves vertically, so a paddle that tracks
+the ball returns every serve (``tests/test_pong.py`` checks it), while spin from an
+off-centre hit can make the ball faster than the paddle, so rallies are won by
+aiming, and a player that only follows the ball's height can be beaten.
 
 ``psi`` (paper Table 7, in this order):
   0 ``ball_vy``: magnitude of the serve's vertical speed, [0, 1] x ``MAX_BALL_VY``;
@@ -20,7 +22,7 @@ tracks the ball returns every serve (``tests/test_pong.py`` checks it).
 Observation of each agent, from its own side (own paddle always on the left, x
 mirrored for the right paddle): ``[ball x, ball y, ball vx, ball vy, own paddle y,
 opponent paddle y]``, positions mapped to [-1, 1] and speeds divided by their
-maxima.
+serve maxima (spin may take the vertical speed to 2).
 
 Smooth surrogate (for gradients, paper games have +-1 rewards only): with
 ``dense_weight > 0`` each agent also gets ``-dense_weight * |ball y - own paddle
@@ -39,11 +41,12 @@ from envs_jax.base import Env, EnvSpec, Gene, side_outcome
 
 # Game constants (ours; see module docstring). Units: field widths per agent step.
 BALL_VX = 0.02  # constant horizontal speed: 50 steps edge to edge
-MAX_BALL_VY = 0.03  # cap on the vertical speed (serve and after spin)
-PADDLE_SPEED = 0.035  # > MAX_BALL_VY, so a tracking paddle always gets there
+MAX_BALL_VY = 0.03  # fastest vertical serve
+MAX_SPIN_VY = 0.06  # cap on the vertical speed after spin
+PADDLE_SPEED = 0.035  # > MAX_BALL_VY: a tracking paddle reaches every serve
 PADDLE_HALF = 0.1  # half the paddle's height
 BALL_RADIUS = 0.01
-SPIN = 0.5  # vy gained per unit of (hit offset / PADDLE_HALF), in MAX_BALL_VY
+SPIN = 1.0  # vy gained per unit of (hit offset / PADDLE_HALF), in MAX_BALL_VY
 
 
 @struct.dataclass
@@ -122,7 +125,7 @@ class Pong(Env):
         off = jnp.where(hit_l, off_l, off_r)
         x = jnp.where(hit_l, -1.0 - x, jnp.where(hit_r, 1.0 - x, x))
         vy = jnp.where(hit, vy + SPIN * MAX_BALL_VY * off / PADDLE_HALF, vy)
-        vy = jnp.clip(vy, -MAX_BALL_VY, MAX_BALL_VY)
+        vy = jnp.clip(vy, -MAX_SPIN_VY, MAX_SPIN_VY)
         vx = jnp.where(hit, -vx, vx)
         t = state.t + 1
         # Side 0 (left) scores when the ball leaves on the right, and vice versa.

@@ -54,12 +54,48 @@ def test_serve_follows_psi():
     assert int(state.ego_side) == 1
 
 
-@settings(max_examples=25, deadline=None)
+@jax.jit
+def first_return(psi):
+    """Both paddles track the ball; the step at which the serve first comes back
+    across the centre line (or -1), and whether a point was scored before it."""
+    state, obs = ENV.reset(jax.random.PRNGKey(0), psi)
+
+    def body(carry, _):
+        state, obs, back, scored = carry
+        a = tracking_action(obs)
+        state, obs, r, d, info = ENV.step(jax.random.PRNGKey(0), state, a)
+        crossed = (back < 0) & (jnp.sign(state.ball[0]) != jnp.sign(state.vel[0]))
+        crossed &= jnp.abs(state.ball[0]) < 0.05
+        back = jnp.where(crossed, state.t, back)
+        scored = scored | ((back < 0) & (r[0] != 0))
+        return (state, obs, back, scored), None
+
+    (_, _, back, scored), _ = jax.lax.scan(
+        body, (state, obs, jnp.int32(-1), jnp.bool_(False)), None, length=150
+    )
+    return back, scored
+
+
+@settings(max_examples=40, deadline=None)
 @given(vy=st.floats(0, 1), right=st.integers(0, 1), up=st.integers(0, 1))
 def test_tracker_returns_every_serve(vy, right, up):
-    psi = jnp.array([vy, right, up, 0.0])
-    r, info, t = play_jit(psi, tracking_action, tracking_action)
-    assert float(r[0]) == 0.0 and bool(info["truncated"]) and int(t) == ENV.max_steps
+    back, scored = first_return(jnp.array([vy, right, up, 0.0]))
+    assert int(back) > 0 and not bool(scored)
+
+
+def test_spin_can_beat_a_tracker():
+    """An off-centre hit sends the ball faster than a paddle moves: a player that
+    only follows the ball's height loses to a well-aimed return."""
+
+    def aim(o):  # track the ball but meet it with the paddle's lower edge
+        return jnp.clip(20.0 * (o[1:2] - o[4:5] + 0.19), -1.0, 1.0)
+
+    wins = 0
+    for vy in np.linspace(0, 1, 6):
+        for up in (0.0, 1.0):
+            r, info, t = play_jit(jnp.array([vy, 0.0, up, 0.0]), aim, tracking_action)
+            wins += float(r[0]) > 0
+    assert wins >= 1
 
 
 @pytest.mark.parametrize("ego_right", [0.0, 1.0])
