@@ -31,7 +31,7 @@ def main(argv=None):
     ap.add_argument("--scenarios", type=int, default=None)
     ap.add_argument("--envs-per-scenario", type=int, default=1)
     ap.add_argument("--rollout-len", type=int, default=None)
-    ap.add_argument("--update-epochs", type=int, default=4)
+    ap.add_argument("--update-epochs", type=int, default=8)
     ap.add_argument("--ent-coef", type=float, default=0.0)
     ap.add_argument("--games", type=int, default=400)
     ap.add_argument("--seed", type=int, default=0)

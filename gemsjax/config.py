@@ -33,8 +33,9 @@ class PPOConfig:
     """Weight of the entropy bonus."""
     max_grad_norm: float = 0.5
     """Global gradient-norm clip."""
-    update_epochs: int = 4
-    """Passes over each rollout's data."""
+    update_epochs: int = 8
+    """Passes over each rollout's data (8 x 4 minibatches beat 4 x 4 on Pong at
+    2e6 steps: benchmarks/learning.py, docs/benchmarks.md)."""
     num_minibatches: int = 4
     """Minibatches per pass."""
     hidden: tuple[int, ...] | None = None
@@ -63,6 +64,14 @@ class BaselineConfig:
     """SPDL: teacher updates before the KL penalty is on (Table 9)."""
     spdl_max_kl: float = 0.05
     """SPDL: trust region KL(p_old || p_new) of one teacher update (Klink et al.)."""
+    spdl_init_std: float = 0.1
+    """SPDL: standard deviation of the narrow start distribution, as a fraction of
+    each continuous gene's range (mean at the range centre)."""
+    spdl_opt_steps: int = 50
+    """SPDL: Adam steps of one teacher update, before the trust-region line search."""
+    spdl_lr: float = 0.01
+    """SPDL: Adam learning rate of the teacher update (parameters in range-normalised
+    units: mean / range width, log std, Bernoulli logit)."""
     maestro_exploration: float = 0.1
     """MAESTRO: co-player exploration coefficient lambda (Table 9)."""
     maestro_buffer: int = 1000
@@ -153,8 +162,8 @@ _BIG_GAME = dict(scenarios=300, hidden=(256, 256), activation="relu", match_time
 GAME_DEFAULTS: dict[str, dict[str, Any]] = {
     # Paper Table 9 (curriculum size, PSRO match times, SPDL penalty proportion),
     # C.2 (network shapes); rollout lengths are ours.
-    "pong": dict(_SMALL_GAME, rollout_len=100),
-    "volley": dict(_SMALL_GAME, rollout_len=100),
+    "pong": dict(_SMALL_GAME, rollout_len=50),
+    "volley": dict(_SMALL_GAME, rollout_len=50),
     "simple_adversary": dict(_SMALL_GAME, rollout_len=25),
     "ant_sumo": dict(_BIG_GAME, rollout_len=100, hidden=(128, 128), activation="tanh"),
     "acm": dict(_BIG_GAME, rollout_len=100),
@@ -231,6 +240,9 @@ def _check(c: TrainConfig, spec) -> None:
     need(b.spdl_penalty >= 0, "--baselines.spdl-penalty must be >= 0")
     need(b.spdl_offset >= 0, "--baselines.spdl-offset must be >= 0")
     need(b.spdl_max_kl > 0, "--baselines.spdl-max-kl must be > 0")
+    need(b.spdl_init_std > 0, "--baselines.spdl-init-std must be > 0")
+    need(b.spdl_opt_steps >= 1, "--baselines.spdl-opt-steps must be >= 1")
+    need(b.spdl_lr > 0, "--baselines.spdl-lr must be > 0")
     need(0 <= b.maestro_exploration <= 1, "--baselines.maestro-exploration must be in [0, 1]")
     need(b.maestro_buffer >= 1, "--baselines.maestro-buffer must be >= 1")
     for name in ("plr_replay_prob", "plr_staleness"):
