@@ -46,24 +46,40 @@ class Agent:
         return f"Agent({self.env_name}, seed={self.seed})"
 
 
+def make_actor(cfg) -> Actor:
+    """The actor module of a resolved configuration."""
+    p = cfg.ppo
+    return Actor(envs_jax.make(cfg.env).spec.act_dim, p.hidden, p.activation, p.init_log_std)
+
+
+def load_actor_stack(run_dir, cfg=None):
+    """Every seed's final actor parameters of a run, stacked on a leading seed axis:
+    from ``agent.msgpack``, or, for a run that has not finished, the ego of its last
+    checkpoint. Returns ``(params, source)`` with source "agent" or "checkpoint"."""
+    run_dir = Path(run_dir)
+    cfg = cfg or resolve(ckpt.load_config(run_dir))
+    spec = envs_jax.make(cfg.env).spec
+    one = make_actor(cfg).init(jax.random.PRNGKey(0), jnp.zeros((1, spec.obs_dim)))
+    template = jax.tree.map(lambda x: jnp.zeros((cfg.num_seeds,) + x.shape, x.dtype), one)
+    if (run_dir / ckpt.AGENT).is_file():
+        return ckpt.load_agent_params(run_dir, cfg, template), "agent"
+    if (run_dir / ckpt.CHECKPOINT).is_file():
+        from gemsjax import trainer
+
+        states = trainer.init_states(trainer.make_learner(cfg), range(cfg.num_seeds))
+        return ckpt.load_checkpoint(run_dir, cfg, states).params["actor"], "checkpoint"
+    raise ckpt.RunError(
+        f"{run_dir}: has neither {ckpt.AGENT} nor {ckpt.CHECKPOINT}; "
+        "training has not saved an agent yet"
+    )
+
+
 def load_agent(run_dir, seed_index: int = 0) -> Agent:
     """The final agent of a run (or, before it ends, its last checkpoint's ego)."""
     run_dir = Path(run_dir)
     cfg = resolve(ckpt.load_config(run_dir))
-    spec = envs_jax.make(cfg.env).spec
-    p = cfg.ppo
-    actor = Actor(spec.act_dim, p.hidden, p.activation, p.init_log_std)
-    one = actor.init(jax.random.PRNGKey(0), jnp.zeros((1, spec.obs_dim)))
-    template = jax.tree.map(lambda x: jnp.zeros((cfg.num_seeds,) + x.shape, x.dtype), one)
-    if (run_dir / ckpt.AGENT).is_file():
-        stacked = ckpt.load_agent_params(run_dir, cfg, template)
-    else:
-        from gemsjax import trainer
-
-        learner = trainer.make_learner(cfg)
-        states = trainer.init_states(learner, range(cfg.num_seeds))
-        stacked = ckpt.load_checkpoint(run_dir, cfg, states).params["actor"]
     if not 0 <= seed_index < cfg.num_seeds:
         raise ValueError(f"{run_dir} has {cfg.num_seeds} seed(s); seed_index {seed_index}")
+    stacked, _ = load_actor_stack(run_dir, cfg)
     params = jax.tree.map(lambda x: jnp.asarray(x[seed_index]), stacked)
-    return Agent(cfg.env, actor, params, cfg.seed + seed_index)
+    return Agent(cfg.env, make_actor(cfg), params, cfg.seed + seed_index)

@@ -107,7 +107,8 @@ class TrainConfig:
     envs_per_scenario: int = 1
     """Parallel envs that play each scenario (the batch is scenarios x this)."""
     rollout_len: int | None = None
-    """Env steps between PPO updates; None: the game's (100; 25 SimpleAdversary)."""
+    """Env steps between PPO updates; None: the game's (50 Pong and Volley, 25
+    SimpleAdversary, 100 Ant and ACM)."""
     rollouts_per_epoch: int | None = None
     """PPO updates per epoch; None: enough steps for every scenario to finish an
     episode (ceil(max_steps / rollout_len))."""

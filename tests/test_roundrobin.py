@@ -1,0 +1,220 @@
+"""The round robin (paper 4.3): the vectorised tournament against a plain loop of
+evaluation.play, W:T:L bookkeeping, mirror symmetry, side balance, reference
+players, the tables and plots, and `train.py eval`."""
+
+import json
+import shutil
+
+import jax
+import numpy as np
+import pytest
+
+import envs_jax
+import train as train_cli
+from gemsjax import evaluation, load_agent
+from gemsjax import roundrobin as rrmod
+from gemsjax.checkpoint import RunError
+from gemsjax.config import PPOConfig, TrainConfig
+from gemsjax.run import train
+
+GAMES = 20
+TINY = dict(
+    env="pong",
+    scenarios=8,
+    rollout_len=75,
+    steps=8 * 300 * 2,
+    num_seeds=2,
+    quiet=True,
+    library_capacity=8,
+    ppo=PPOConfig(hidden=(16, 16), num_minibatches=2, update_epochs=1),
+)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    return [
+        train(TrainConfig(algo=algo, out=str(root / algo), **TINY))
+        for algo in ("gems", "fsp", "selfplay")
+    ]
+
+
+@pytest.fixture(scope="module")
+def rr(runs):
+    return rrmod.round_robin(runs, games=GAMES, include_scripted=True)
+
+
+def _reference(agent_ref):
+    if agent_ref.kind == rrmod.SCRIPTED:
+        return evaluation.scripted_policy("pong")
+    return evaluation.random_policy(1)
+
+
+def test_vectorised_matches_a_loop_over_pairs(rr, runs):
+    assert [a.method for a in rr.agents] == ["gems"] * 2 + ["fsp"] * 2 + ["selfplay"] * 2 + [
+        "scripted",
+        "random",
+    ]
+    env = envs_jax.make("pong")
+    loaded = {(r, s): load_agent(path, s) for r, path in enumerate(runs) for s in range(2)}
+    actor = loaded[0, 0].actor
+
+    def params(a):
+        return loaded[rr.agents[a].run, rr.agents[a].seed_index].params
+
+    @jax.jit
+    def nn_vs_nn(pe, po, psi, key):
+        e, o = evaluation.actor_policy(actor, pe), evaluation.actor_policy(actor, po)
+        return evaluation.play(env, e, o, psi, key)
+
+    def check(a, b, res):
+        np.testing.assert_array_equal(np.asarray(res.outcome), rr.outcome[a, b], err_msg=(a, b))
+        np.testing.assert_allclose(np.asarray(res.ego_return), rr.ego_return[a, b], atol=1e-6)
+
+    assert rr.played.all()  # every ordered pair, self matches included
+    nn = [a for a, ag in enumerate(rr.agents) if ag.kind == rrmod.ACTOR]
+    for a in nn:
+        for b in nn:
+            check(a, b, nn_vs_nn(params(a), params(b), rr.psi_for(a, b), rr.key))
+    # Reference players: the scripted tracker (6) and the random player (7).
+    for a, b in [(6, 0), (3, 6), (7, 6), (6, 7), (7, 7)]:
+        e = _reference(rr.agents[a]) if a >= 6 else evaluation.actor_policy(actor, params(a))
+        o = _reference(rr.agents[b]) if b >= 6 else evaluation.actor_policy(actor, params(b))
+        check(
+            a,
+            b,
+            jax.jit(lambda psi, key, e=e, o=o: evaluation.play(env, e, o, psi, key))(
+                rr.psi_for(a, b), rr.key
+            ),
+        )
+
+
+def test_chunked_calls_give_the_same_games(rr, runs):
+    chunked = rrmod.round_robin(
+        rr.runs, games=GAMES, include_scripted=True, max_games_per_call=5 * GAMES + 3
+    )
+    np.testing.assert_array_equal(chunked.outcome, rr.outcome)
+    np.testing.assert_array_equal(chunked.played, rr.played)
+    np.testing.assert_allclose(chunked.ego_return, rr.ego_return)
+
+
+def test_win_tie_loss_add_up(rr):
+    stats = rr.agent_stats()
+    np.testing.assert_allclose(stats["win"] + stats["tie"] + stats["loss"], 100.0)
+    p = rr.pair
+    np.testing.assert_allclose(p["win"] + p["tie"] + p["loss"], 100.0)
+    for entry in rr.overall.values():
+        for e in entry.values():
+            assert e["win"] + e["tie"] + e["loss"] == pytest.approx(100.0)
+    # Seed pairs per entry: 2 x 2 across methods; within a method 2 self + 2 cross.
+    assert p["n"][0, 1] == 4 and p["n"][0, 0] == 4 and p["n"][0, 3] == 2 and p["n"][3, 3] == 1
+    # Table 1 "vs others" is the mean over the other trained methods.
+    assert rr.overall["gems"]["vs_others"]["win"] == pytest.approx(p["win"][0, 1:3].mean())
+    assert rr.overall["gems"]["vs_all"]["win"] == pytest.approx(p["win"][0, 0:3].mean())
+
+
+def test_mirrored_games_are_antisymmetric(rr):
+    det = [a for a, ag in enumerate(rr.agents) if ag.kind != rrmod.RANDOM]
+    for a in det:
+        for b in det:
+            if a == b:
+                continue
+            np.testing.assert_array_equal(rr.outcome[a, b], -rr.outcome[b, a])
+            # Pong is zero-sum: b's return is -a's.
+            np.testing.assert_allclose(rr.ego_return[a, b], -rr.ego_return[b, a])
+        # Against itself: game 2k+1 is game 2k with the sides swapped.
+        np.testing.assert_array_equal(rr.outcome[a, a, 0::2], -rr.outcome[a, a, 1::2])
+    m = [i for i, name in enumerate(rr.methods) if name != "random"]
+    sub = np.ix_(m, m)
+    np.testing.assert_allclose(rr.pair["win"][sub], rr.pair["loss"][sub].T)
+    np.testing.assert_allclose(rr.pair["tie"][sub], rr.pair["tie"][sub].T)
+
+
+def test_each_agent_plays_each_side_equally_often(rr):
+    env = envs_jax.make("pong")
+    role = env.spec.role_gene
+    keep = np.arange(env.spec.psi_dim) != role
+    np.testing.assert_array_equal(rr.psi[0::2, keep], rr.psi[1::2, keep])  # same scenario
+    for a in range(len(rr.agents)):
+        for b in range(len(rr.agents)):
+            psi = rr.psi_for(a, b)
+            ego_right = np.asarray(env.ego_mask(psi))[:, 1]
+            assert ego_right.sum() == GAMES // 2
+            # b's games against a are a's games against b with the sides swapped.
+            np.testing.assert_array_equal(rr.psi_for(b, a)[:, keep], psi[:, keep])
+            if a != b:
+                np.testing.assert_array_equal(
+                    np.asarray(env.ego_mask(rr.psi_for(b, a)))[:, 1], ~ego_right
+                )
+
+
+def test_scripted_player_beats_random_and_untrained_agents(rr):
+    s, r = rr.methods.index("scripted"), rr.methods.index("random")
+    assert rr.pair["loss"][s, r] == 0 and rr.pair["win"][s, r] >= 90
+    assert rr.pair["win"][r, s] == 0
+    assert rr.pair["return"][s, r] > 0.9
+    tracker = rr.overall["scripted"]["vs_others"]
+    assert tracker["win"] >= 80 and tracker["loss"] <= 10
+    for m in rr.trained:
+        assert rr.overall[m]["vs_others"]["win"] < tracker["win"]
+
+
+def test_tables_and_data(rr, tmp_path):
+    md = rrmod.markdown_table1(rr)
+    assert md.splitlines()[0].startswith("| Method | pong W:T:L vs others")
+    assert len(md.splitlines()) == 2 + len(rr.methods)
+    report = rrmod.markdown_report(rr)
+    for title in ("Table 1", "Table 3", "Table 5", "Mean return of each method"):
+        assert title in report
+    d = json.loads(json.dumps(rr.to_dict()))
+    assert d["methods"] == rr.methods and len(d["agent_pairs"]) == int(rr.played.sum())
+    curves = rrmod.training_curves(rr.runs[0].path)
+    assert curves["win_rate"].shape == (2, len(curves["env_steps"])) == (2, 2)
+
+
+def test_labels(runs):
+    loaded = rrmod.load_runs([f"A={runs[1]}", ("B", runs[1]), runs[0]])
+    assert [r.label for r in loaded] == ["A", "B", "gems"]
+    same = rrmod.load_runs([runs[1], runs[2]])
+    assert [r.label for r in same] == ["fsp", "selfplay"]
+    copy = runs[1].parent / "fsp-copy"
+    shutil.copytree(runs[1], copy, dirs_exist_ok=True)
+    assert [r.label for r in rrmod.load_runs([runs[1], copy])] == ["fsp", "fsp-copy"]
+    with pytest.raises(RunError, match="label=path"):
+        rrmod.load_runs([runs[1], runs[1]])
+
+
+def test_cli_writes_tables_and_plots(runs, tmp_path, capsys):
+    out = tmp_path / "eval"
+    argv = ["eval", *map(str, runs), "--games", "4", "--include-scripted", "--out", str(out)]
+    assert train_cli.main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "| Method | pong W:T:L vs others" in printed and str(out) in printed
+    for name in ("roundrobin.md", "table1.csv", "table3.csv", "table5.csv", "pairs.csv"):
+        assert (out / name).stat().st_size > 0
+    for name in ("heatmap.png", "curves.png"):
+        assert (out / name).read_bytes()[:4] == b"\x89PNG"
+    rows = (out / "table1.csv").read_text().splitlines()
+    assert rows[0].startswith("Method,") and len(rows) == 1 + 5
+
+
+def test_cli_errors(runs, tmp_path, capsys):
+    assert train_cli.main(["eval", "--help"]) == 0
+    assert "--include-scripted" in capsys.readouterr().out
+
+    def fails(argv, match):
+        assert train_cli.main(["eval", *map(str, argv)]) == 2
+        err = capsys.readouterr().err
+        assert match in err and "Traceback" not in err, err
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    fails([runs[0], empty], "not a gemsjax run")
+    fails([runs[0], tmp_path / "missing"], "no such run folder")
+    other = tmp_path / "volley-run"
+    other.mkdir()
+    cfg = json.loads((runs[0] / "config.json").read_text())
+    (other / "config.json").write_text(json.dumps(dict(cfg, env="volley")))
+    fails([runs[0], other], "runs of one game")
+    fails([other], "has neither agent.msgpack nor checkpoint.msgpack")
+    fails([runs[0], "--games", "5"], "--games must be even")
