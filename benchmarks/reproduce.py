@@ -1,0 +1,193 @@
+"""Reproduce the paper's round robin (Table 1, Tables 3-6) on one game.
+
+    python benchmarks/reproduce.py --env pong                 # paper budget, 3 seeds
+    python benchmarks/reproduce.py --env volley --seeds 5 --ablations
+    python benchmarks/reproduce.py --env pong --steps 500000 --out runs/repro-small
+
+Trains every method of the paper (FSP, PSRO, GC+FSP, SPDL+FSP, MAESTRO, GEMS;
+``--ablations`` adds GEMS's six ablations) with the same trainer and PPO, the
+seeds of a method vmapped in one program, then plays the round robin (every
+agent against every other over ``--games`` random scenarios, sides balanced) and
+writes the tables, heat map, curves and ``report.md`` with the paper's Table 1
+beside ours into ``--out``.
+
+Resumable: a method whose run folder has its final agent is not trained again; one
+with a checkpoint continues from it; the round robin is replayed at the end. The
+last line printed is one flat JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from gemsjax import roundrobin
+from gemsjax.checkpoint import AGENT, CHECKPOINT
+from gemsjax.config import PPOConfig, TrainConfig
+from gemsjax.run import train
+
+PAPER_METHODS = ("fsp", "psro", "gc_fsp", "spdl_fsp", "maestro", "gems")
+ABLATIONS = (
+    "gems_noregret",
+    "gems_nogenetic",
+    "gems_nocrossover",
+    "gems_nogenopt",
+    "gems_novic",
+    "gems_noop",
+)
+PAPER_BUDGET = {"simple_adversary": 3_500_000}  # paper 4.3; 7e6 for the others
+# Paper Table 1: mean Win:Tie:Lose % against the other methods.
+PAPER_TABLE1 = {
+    "pong": {
+        "fsp": (59, 1, 39),
+        "psro": (56, 1, 42),
+        "gc_fsp": (58, 1, 42),
+        "spdl_fsp": (31, 0, 69),
+        "maestro": (21, 0, 79),
+        "gems": (72, 3, 25),
+    },
+    "volley": {
+        "fsp": (40, 5, 55),
+        "psro": (40, 5, 55),
+        "gc_fsp": (46, 7, 47),
+        "spdl_fsp": (47, 24, 28),
+        "maestro": (42, 6, 52),
+        "gems": (48, 24, 28),
+    },
+    "simple_adversary": {
+        "fsp": (50, 0, 50),
+        "psro": (53, 0, 47),
+        "gc_fsp": (49, 0, 51),
+        "spdl_fsp": (46, 0, 54),
+        "maestro": (49, 0, 51),
+        "gems": (53, 0, 47),
+    },
+}
+LABELS = {
+    "fsp": "FSP",
+    "psro": "PSRO",
+    "gc_fsp": "GC+FSP",
+    "spdl_fsp": "SPDL+FSP",
+    "maestro": "MAESTRO",
+    "gems": "GEMS",
+}
+
+
+def train_method(args, algo: str, run_dir: Path, log) -> float:
+    """Train (or resume) one method; returns seconds spent."""
+    if (run_dir / AGENT).is_file():
+        log(f"{algo}: done already ({run_dir})")
+        return 0.0
+    t0 = time.perf_counter()
+    hidden = (args.hidden, args.hidden) if args.hidden else None
+    cfg = TrainConfig(
+        env=args.env,
+        algo=algo,
+        steps=args.steps,
+        seed=args.seed,
+        num_seeds=args.seeds,
+        scenarios=args.scenarios,
+        envs_per_scenario=args.envs_per_scenario,
+        epochs_per_chunk=args.epochs_per_chunk,
+        quiet=args.quiet,
+        out=str(run_dir),
+        resume=str(run_dir) if (run_dir / CHECKPOINT).is_file() else None,
+        ppo=PPOConfig(hidden=hidden),
+    )
+    train(cfg, log=log)
+    return time.perf_counter() - t0
+
+
+def report(args, rr, train_seconds: dict[str, float]) -> str:
+    paper = PAPER_TABLE1.get(args.env, {})
+    lines = [
+        f"# Reproduction on {args.env}",
+        "",
+        f"{args.seeds} seed(s) per method, {args.steps:,} trained env steps per seed, "
+        f"round robin over {args.games} games per pair (sides balanced, deterministic "
+        "policies). Command: `python benchmarks/reproduce.py " + " ".join(args.argv) + "`.",
+        "",
+        "Mean Win:Tie:Lose % against the other methods (the paper's Table 1 layout);"
+        " ± is the standard deviation over a method's seeds.",
+        "",
+        "| method | ours W:T:L | paper W:T:L | training s |",
+        "|---|---|---|---|",
+    ]
+    for m in rr.trained:
+        o = rr.overall[m]["vs_others"]
+        ours = (
+            f"{o['win']:.0f}±{o['win_std']:.0f} : {o['tie']:.0f}±{o['tie_std']:.0f} : "
+            f"{o['loss']:.0f}±{o['loss_std']:.0f}"
+        )
+        p = paper.get(m)
+        theirs = " : ".join(str(v) for v in p) if p else "–"
+        lines.append(f"| {LABELS.get(m, m)} | {ours} | {theirs} | {train_seconds.get(m, 0):.0f} |")
+    gems = rr.overall.get("gems", {}).get("vs_others")
+    if gems:
+        lines += ["", "GEMS's win rate against each other method's, head to head:", ""]
+        lines += ["| vs | GEMS win % | GEMS loss % |", "|---|---|---|"]
+        gi = rr.methods.index("gems")
+        for j, m in enumerate(rr.methods):
+            if m == "gems" or m in rr.reference:
+                continue
+            lines.append(
+                f"| {LABELS.get(m, m)} | {rr.pair['win'][gi, j]:.0f} | "
+                f"{rr.pair['loss'][gi, j]:.0f} |"
+            )
+    lines += ["", "Full tables: `roundrobin.md`; heat map `heatmap.png`; curves `curves.png`."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    import sys
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--env", default="pong", choices=sorted(PAPER_TABLE1))
+    ap.add_argument("--methods", nargs="+", default=list(PAPER_METHODS))
+    ap.add_argument("--ablations", action="store_true", help="also train GEMS's ablations")
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--steps", type=int, default=None, help="default: the paper's budget")
+    ap.add_argument("--scenarios", type=int, default=None)
+    ap.add_argument("--envs-per-scenario", type=int, default=1)
+    ap.add_argument("--hidden", type=int, default=None, help="width of both hidden layers")
+    ap.add_argument("--games", type=int, default=200)
+    ap.add_argument("--epochs-per-chunk", type=int, default=10)
+    ap.add_argument("--out", default=None, help="default: runs/reproduce-<env>")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    args.argv = argv
+    args.steps = args.steps or PAPER_BUDGET.get(args.env, 7_000_000)
+    out = Path(args.out or f"runs/reproduce-{args.env}")
+    out.mkdir(parents=True, exist_ok=True)
+    methods = list(args.methods) + (list(ABLATIONS) if args.ablations else [])
+
+    def log(msg):
+        print(msg, flush=True)
+
+    seconds = {}
+    for algo in methods:
+        seconds[algo] = train_method(args, algo, out / algo, log)
+    rr = roundrobin.round_robin(
+        [(m, out / m) for m in methods], games=args.games, include_scripted=True, log=log
+    )
+    roundrobin.write_results(rr, out)
+    text = report(args, rr, seconds)
+    (out / "report.md").write_text(text)
+    print(text)
+    flat = {}
+    for m in rr.trained:
+        o = rr.overall[m]["vs_others"]
+        for k in ("win", "tie", "loss"):
+            flat[f"{m}_{args.env}_{args.steps // 1000}k_s{args.seeds}_rr_{k}_pct"] = round(o[k], 2)
+        flat[f"{m}_{args.env}_{args.steps // 1000}k_s{args.seeds}_train_s"] = round(
+            seconds.get(m, 0.0), 1
+        )
+    print(json.dumps(flat))
+
+
+if __name__ == "__main__":
+    main()
