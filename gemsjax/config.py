@@ -75,7 +75,8 @@ class BaselineConfig:
     maestro_exploration: float = 0.1
     """MAESTRO: co-player exploration coefficient lambda (Table 9)."""
     maestro_buffer: int = 1000
-    """MAESTRO: level buffer capacity per co-player (Table 9)."""
+    """MAESTRO: level buffer capacity (Table 9), one buffer of (opponent, psi) levels
+    shared by the co-players (also gems_nogenetic's buffer of whole scenarios)."""
     plr_replay_prob: float = 0.5
     """PLR: probability of replaying a buffered level instead of a new one."""
     plr_temperature: float = 0.3

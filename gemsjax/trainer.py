@@ -107,7 +107,7 @@ def init_state(learner: Learner, key: jax.Array) -> TrainState:
 def init_states(learner: Learner, seeds) -> TrainState:
     """Stacked states, one per seed (leading axis)."""
     keys = jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
-    return jax.vmap(lambda k: init_state(learner, k))(keys)
+    return jax.jit(jax.vmap(lambda k: init_state(learner, k)))(keys)
 
 
 def team_slots(ego_mask: jax.Array, team_size: int):

@@ -1,0 +1,152 @@
+"""PSRO (Lanctot et al. 2017; OpenSpiel's psro_v2): training opponents drawn from
+the Nash mixture of the meta-game over the opponent library.
+
+- **Payoff matrix** ``M [capacity, capacity]`` over library *slots*, for the
+  symmetric zero-sum game: ``M[j, i] = -M[i, j]``, ``M[i, i] = 0``, entries against
+  empty slots 0. After each epoch the newest checkpoint (the slot the ego was just
+  written to, ``(added - 1) % capacity``) plays every filled slot on
+  ``match_times`` random ``psi`` each, its seat alternating game by game through
+  the role gene (so each side equally often for an even ``match_times``); the
+  entry is the mean ego outcome (win - loss). Its row and column are overwritten
+  (with a full ring the slot's old checkpoint is gone). Both sides play their
+  actor's mean action (deterministic, as the round-robin evaluation does). All
+  ``capacity * match_times`` games are one :func:`gemsjax.evaluation.play` call;
+  the opponent of game ``(j, k)`` is slot ``j``'s actor, applied with a vmap over
+  the stacked library (no per-game copy of the parameters). Games against empty
+  slots and against itself are played (static shapes) but not used.
+- **Meta-solver**: regret matching+ on the masked matrix (``psro_solver_iters``
+  iterations in ``lax.scan``), returning the linearly weighted average strategy.
+  By symmetry of the game both players' iterates coincide, so one population's
+  regrets suffice. Unfilled slots have probability 0.
+- **Curriculum**: opponents drawn from the mixture, ``psi`` uniform (GenOpt never).
+- **Extra steps**: each evaluation game used (the filled slots other than the
+  newest itself) counts as ``env.spec.max_steps`` steps, what ``play`` runs per game
+  (an upper bound of the game's real length). Cumulative, int32.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from gemsjax import evaluation, genome
+from gemsjax.curricula.base import Curriculum
+
+
+@struct.dataclass
+class PSROState:
+    payoff: jax.Array  # float32 [C, C]
+    mixture: jax.Array  # float32 [C]: the meta-Nash over slots
+    current: genome.Scenarios  # [M]
+    eval_steps: jax.Array  # int32: evaluation env steps so far
+
+
+def solve_nash(payoff, mask, iters: int) -> jax.Array:
+    """Nash mixture ``[N]`` of the symmetric zero-sum game ``payoff`` (antisymmetric)
+    restricted to the strategies in ``mask``: regret matching+ for ``iters``
+    iterations, linearly weighted average. Unmasked entries get 0."""
+    mask = jnp.asarray(mask, bool)
+    a = jnp.where(mask[:, None] & mask[None, :], jnp.asarray(payoff, jnp.float32), 0.0)
+    w = mask.astype(jnp.float32)
+    uniform = w / jnp.maximum(w.sum(), 1.0)
+
+    def strategy(regret):
+        total = regret.sum()
+        return jnp.where(total > 0.0, regret / jnp.where(total > 0.0, total, 1.0), uniform)
+
+    def body(carry, t):
+        regret, avg = carry
+        x = strategy(regret)
+        u = a @ x
+        regret = jnp.maximum(regret + (u - x @ u) * w, 0.0)
+        return (regret, avg + t * x), None
+
+    init = (jnp.zeros_like(w), jnp.zeros_like(w))
+    steps = jnp.arange(1, iters + 1, dtype=jnp.float32)
+    (_, avg), _ = jax.lax.scan(body, init, steps)
+    return avg / jnp.maximum(avg.sum(), 1e-30)
+
+
+def sample_opponents(key, mixture, num: int) -> jax.Array:
+    """int32 ``[num]`` 1-based opponent genes drawn from ``mixture`` over slots."""
+    logits = jnp.where(mixture > 0.0, jnp.log(jnp.where(mixture > 0.0, mixture, 1.0)), -jnp.inf)
+    return (jax.random.categorical(key, logits, shape=(num,)) + 1).astype(jnp.int32)
+
+
+@dataclasses.dataclass(frozen=True)
+class PSRO(Curriculum):
+    spec: genome.GenomeSpec
+    env: Any
+    actor: Any
+    num_scenarios: int
+    match_times: int
+    solver_iters: int
+
+    def match_psi(self, key, capacity: int) -> jax.Array:
+        """``[capacity * match_times, psi_dim]`` random ``psi``, game ``j * K + k``
+        against slot ``j``; the ego's seat alternates with ``k``."""
+        es, k = self.env.spec, self.match_times
+        psi = es.sample_psi(key, (capacity, k))
+        if es.role_gene >= 0:
+            side = (jnp.arange(k) % 2).astype(jnp.float32)
+            psi = psi.at[..., es.role_gene].set(es.psi_low[es.role_gene] + side)
+        return psi.reshape(capacity * k, es.psi_dim)
+
+    def payoff_row(self, key, library, slot):
+        """Mean outcome ``[capacity]`` of the checkpoint in ``slot`` against every
+        slot (one ``evaluation.play`` call)."""
+        cap, k = library.capacity, self.match_times
+        k_psi, k_play = jax.random.split(key)
+        psi = self.match_psi(k_psi, cap)
+        ego = evaluation.actor_policy(self.actor, jax.tree.map(lambda b: b[slot], library.params))
+        per_slot = evaluation.batched_actor_policy(self.actor, library.params)
+
+        def opponent(obs, key):  # obs [C*K, ..., D]: game j*K+k meets slot j
+            act = per_slot(obs.reshape((cap, k) + obs.shape[1:]), key)
+            return act.reshape(obs.shape[:-1] + act.shape[-1:])
+
+        result = evaluation.play(self.env, ego, opponent, psi, k_play)
+        return result.outcome.reshape(cap, k).mean(-1)
+
+    def _draw(self, key, mixture, library):
+        k_sc, k_opp = jax.random.split(key)
+        sc = genome.random_scenarios(k_sc, self.spec, self.num_scenarios, library.size, False)
+        return sc.replace(opponent=sample_opponents(k_opp, mixture, self.num_scenarios))
+
+    def init(self, key, library):
+        cap = library.capacity
+        filled = jnp.arange(cap) < library.size
+        mixture = filled / filled.sum()
+        return PSROState(
+            payoff=jnp.zeros((cap, cap), jnp.float32),
+            mixture=mixture.astype(jnp.float32),
+            current=self._draw(key, mixture, library),
+            eval_steps=jnp.zeros((), jnp.int32),
+        )
+
+    def scenarios(self, state):
+        return state.current
+
+    def update(self, key, state, results):
+        lib = results.library
+        cap = lib.capacity
+        k_eval, k_draw = jax.random.split(key)
+        slot = (lib.added - 1) % cap
+        others = (jnp.arange(cap) < lib.size) & (jnp.arange(cap) != slot)
+        row = jnp.where(others, self.payoff_row(k_eval, lib, slot), 0.0)
+        payoff = state.payoff.at[slot, :].set(row).at[:, slot].set(-row)
+        mixture = solve_nash(payoff, jnp.arange(cap) < lib.size, self.solver_iters)
+        games = others.sum().astype(jnp.int32) * self.match_times
+        return PSROState(
+            payoff=payoff,
+            mixture=mixture,
+            current=self._draw(k_draw, mixture, lib),
+            eval_steps=state.eval_steps + games * self.env.spec.max_steps,
+        )
+
+    def extra_steps(self, state):
+        return state.eval_steps

@@ -1,0 +1,420 @@
+"""The baseline curricula (PSRO, GC+FSP, SPDL+FSP, MAESTRO) and the GEMS ablations:
+every registered method end to end on tiny Pong, then each method's own rules
+(meta-solver, payoff matrix, PLR distribution, SPDL trust region, GC parents,
+MAESTRO's co-player choice and buffer, the ablation switches)."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import optimize, stats
+
+import envs_jax
+from gemsjax import checkpoint, curricula, evaluation, genome, library, trainer
+from gemsjax.config import PPOConfig, TrainConfig, resolve
+from gemsjax.curricula import plr
+from gemsjax.curricula.base import EpochResults, Tools
+from gemsjax.curricula.gc import GeneticCurriculum
+from gemsjax.curricula.maestro import LevelBuffer, LevelReplay
+from gemsjax.curricula.psro import PSRO, sample_opponents, solve_nash
+from gemsjax.curricula.spdl import SPDL, ContextDist, kl
+from gemsjax.networks import Actor
+from gemsjax.run import train
+
+TINY = TrainConfig(
+    env="pong",
+    scenarios=8,
+    rollout_len=75,
+    steps=8 * 300 * 2,
+    quiet=True,
+    library_capacity=8,
+    ppo=PPOConfig(hidden=(16, 16), num_minibatches=2, update_epochs=1),
+)
+NO_GENOPT = {"fsp", "selfplay", "psro", "gc_fsp", "spdl_fsp", "maestro", "gems_nogenopt"}
+ENV = envs_jax.make("pong")
+SPEC = genome.GenomeSpec.from_env_spec(ENV.spec)
+ACTOR = Actor(1, (16, 16))
+
+
+@pytest.fixture(scope="module")
+def fast_compile():
+    """XLA's optimisations off while the end-to-end runs compile (same programs,
+    a fraction of the compile time on a small CPU)."""
+    old = jax.config.values["jax_disable_most_optimizations"]
+    jax.config.update("jax_disable_most_optimizations", True)
+    yield
+    jax.config.update("jax_disable_most_optimizations", old)
+
+
+@pytest.mark.parametrize("algo", curricula.registered())
+def test_trains_end_to_end(algo, tmp_path, fast_compile):
+    cfg = dataclasses.replace(TINY, algo=algo, out=str(tmp_path / algo))
+    run_dir = train(cfg)
+    rows = [json.loads(line) for line in open(run_dir / checkpoint.METRICS)]
+    assert len(rows) == 2
+    assert all(np.isfinite(v) for r in rows for v in r.values())
+    extra = [r["extra_steps"] for r in rows]
+    if algo == "psro":  # epoch 1: 1 other slot, epoch 2: 2; 30 games of 300 steps each
+        assert extra == [30 * 300, 30 * 300 * 3]
+    elif algo == "gc_fsp":  # the evaluation set is M = 8 games of 300 steps per epoch
+        assert extra == [8 * 300, 8 * 300 * 2]
+    else:
+        assert extra == [0, 0]
+    if algo in NO_GENOPT:
+        assert all(r["genopt_share"] == 0 for r in rows)
+    rcfg = resolve(cfg)
+    learner = trainer.make_learner(rcfg)
+    template = jax.eval_shape(lambda: trainer.init_states(learner, [0]))
+    states = checkpoint.load_checkpoint(run_dir, rcfg, template)
+    sc = jax.vmap(learner.curriculum.scenarios)(states.curriculum)
+    sc = jax.tree.map(lambda x: x[0], sc)
+    ok = genome.is_valid(sc, learner.curriculum.spec, states.library.size[0], algo not in NO_GENOPT)
+    assert bool(jnp.all(ok)) and sc.num == 8
+
+
+# -- PSRO --------------------------------------------------------------------------------
+
+
+def _antisymmetric(rng, n):
+    a = np.triu(rng.uniform(-1, 1, (n, n)), 1)
+    return a - a.T
+
+
+def _lp_nash(a):
+    """Row player's maximin mixture of ``a`` by linear programming."""
+    n = a.shape[0]
+    c = np.r_[np.zeros(n), -1.0]  # maximise v
+    a_ub = np.c_[-a.T, np.ones(n)]  # v - sum_i x_i a[i, j] <= 0
+    res = optimize.linprog(
+        c, a_ub, np.zeros(n), np.r_[np.ones(n), 0.0][None], [1.0], [(0, None)] * n + [(None, None)]
+    )
+    return res.x[:n], res.x[n]
+
+
+def test_meta_solver_matches_linprog():
+    rng = np.random.default_rng(0)
+    solve = jax.jit(solve_nash, static_argnums=2)
+    for n, filled in [(3, 3), (5, 5), (8, 8), (8, 5), (16, 11)]:
+        a = _antisymmetric(rng, n)
+        mask = np.arange(n) < filled
+        x = np.asarray(solve(jnp.asarray(a), jnp.asarray(mask), 2000))
+        assert np.all(x[~mask] == 0) and abs(x.sum() - 1) < 1e-5 and np.all(x >= 0)
+        sub = a[:filled, :filled]
+        lp, value = _lp_nash(sub)
+        assert abs(value) < 1e-7  # a symmetric zero-sum game has value 0
+        assert (sub @ lp).max() < 1e-7
+        assert (sub @ x[:filled]).max() < 0.05  # exploitability of the mixture
+
+
+def test_sample_opponents_follow_mixture():
+    mix = jnp.array([0.5, 0.0, 0.3, 0.15, 0.05, 0.0, 0.0, 0.0])
+    opp = np.asarray(sample_opponents(jax.random.PRNGKey(3), mix, 20_000))
+    counts = np.bincount(opp - 1, minlength=8)
+    assert counts[np.asarray(mix) == 0].sum() == 0
+    keep = np.asarray(mix) > 0
+    assert stats.chisquare(counts[keep], 20_000 * np.asarray(mix)[keep]).pvalue > 1e-3
+
+
+def _library(capacity, filled, seed=0):
+    keys = jax.random.split(jax.random.PRNGKey(seed), filled)
+    params = [ACTOR.init(k, jnp.zeros((1, ENV.spec.obs_dim))) for k in keys]
+    lib = library.init_library(params[0], capacity)
+    for p in params[1:]:
+        lib = library.add(lib, p)
+    return lib, params
+
+
+def _results(lib, m, seed=0, params=None):
+    rng = np.random.default_rng(seed)
+    return EpochResults(
+        outcome=jnp.asarray(rng.choice([-1.0, 0.0, 1.0], m), jnp.float32),
+        regret=jnp.asarray(rng.uniform(0, 1, m), jnp.float32),
+        init_value=jnp.asarray(rng.normal(size=m), jnp.float32),
+        episodes=jnp.ones((m,)),
+        library=lib,
+        params={"actor": params},
+    )
+
+
+def test_psro_payoff_row_matches_direct_play(fast_compile):
+    cap, k = 4, 4
+    cur = PSRO(SPEC, ENV, ACTOR, num_scenarios=8, match_times=k, solver_iters=200)
+    lib, params = _library(cap, 3)
+    state = cur.init(jax.random.PRNGKey(0), lib)
+    prior = jnp.zeros((cap, cap)).at[0, 1].set(0.25).at[1, 0].set(-0.25)
+    state = state.replace(payoff=prior, eval_steps=jnp.int32(100))
+    key = jax.random.PRNGKey(7)
+    update = jax.jit(cur.update)
+    new = update(key, state, _results(lib, 8))
+    m = np.asarray(new.payoff)
+    np.testing.assert_allclose(m, -m.T)
+    assert np.all(np.diag(m) == 0)
+    assert m[0, 1] == 0.25 and np.all(m[3] == 0) and np.all(m[:, 3] == 0)
+    # The newest checkpoint is slot 2; replay its games with per-game opponents.
+    k_eval, _ = jax.random.split(key)
+    k_psi, k_play = jax.random.split(k_eval)
+    psi = cur.match_psi(k_psi, cap)
+    slots = jnp.repeat(jnp.arange(cap), k)
+    opp = evaluation.batched_actor_policy(ACTOR, jax.tree.map(lambda b: b[slots], lib.params))
+    ego = evaluation.actor_policy(ACTOR, params[2])
+    direct = jax.jit(lambda p, kk: evaluation.play(ENV, ego, opp, p, kk))(psi, k_play)
+    row = np.asarray(direct.outcome).reshape(cap, k).mean(-1)
+    np.testing.assert_allclose(m[2, :2], row[:2], atol=1e-6)
+    # Seats balanced: the role gene alternates within each slot's games.
+    np.testing.assert_array_equal(np.asarray(psi[:, 3]).reshape(cap, k), [[0, 1, 0, 1]] * cap)
+    assert int(new.eval_steps) == 100 + 2 * k * 300
+    mix = np.asarray(new.mixture)
+    assert abs(mix.sum() - 1) < 1e-5 and mix[3] == 0
+    assert set(np.asarray(new.current.opponent)) <= {i + 1 for i in range(3) if mix[i] > 0}
+    # Ring wrap: the fifth checkpoint overwrites slot 0; its row and column are redone.
+    lib2 = library.add(library.add(lib, params[0]), params[1])
+    new2 = update(jax.random.PRNGKey(8), new, _results(lib2, 8))
+    m2 = np.asarray(new2.payoff)
+    np.testing.assert_allclose(m2, -m2.T)
+    np.testing.assert_array_equal(m2[1:, 1:], m[1:, 1:])
+    assert int(new2.eval_steps) == int(new.eval_steps) + 3 * k * 300
+
+
+# -- PLR ---------------------------------------------------------------------------------
+
+
+def _plr_reference(score, last, valid, now, beta, rho):
+    b = len(score)
+    idx = np.flatnonzero(valid)
+    if idx.size == 0:
+        return np.full(b, 1 / b)
+    order = idx[np.argsort(-score[idx], kind="stable")]  # ties: lower index first
+    rank = np.ones(b)  # invalid entries: masked below
+    rank[order] = np.arange(1, idx.size + 1)
+    ps = np.where(valid, (1 / rank) ** (1 / beta), 0.0)
+    age = np.where(valid, now - last, 0.0)
+    pc = age / age.sum() if age.sum() > 0 else valid / valid.sum()
+    return (1 - rho) * ps / ps.sum() + rho * pc
+
+
+def test_plr_distribution_matches_numpy():
+    fn = jax.jit(plr.replay_distribution)
+    # By hand: ranks (1, 3, 2), beta = 1 -> P_S ∝ (1, 1/3, 1/2); staleness (4, 0, 2).
+    got = fn(jnp.array([3.0, 1.0, 2.0]), jnp.array([6, 10, 8]), jnp.ones(3, bool), 10, 1.0, 0.5)
+    want = 0.5 * np.array([1, 1 / 3, 1 / 2]) / (11 / 6) + 0.5 * np.array([4, 0, 2]) / 6
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    rng = np.random.default_rng(1)
+    cases = [(0.3, 0.3), (0.1, 0.5), (1.0, 0.0), (0.3, 1.0), (0.5, 0.3), (0.3, 0.3)]
+    for trial, (beta, rho) in enumerate(cases):
+        b, now = 12, 20
+        score = rng.uniform(0, 1, b).astype(np.float32)
+        score[:3] = score[3]  # ties
+        last = rng.integers(0, 20, b)
+        valid = rng.uniform(size=b) < 0.7
+        valid[0] = True
+        if trial == 1:  # every entry drawn just now: staleness uniform over the valid
+            last = np.full(b, now)
+        if trial == 2:  # nothing to replay: uniform over all
+            valid[:] = False
+        got = np.asarray(fn(score, last, valid, now, beta, rho))
+        want = _plr_reference(score.astype(np.float64), last, valid, now, beta, rho)
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
+        assert np.all(got[~valid] == 0) or not valid.any()
+        if trial == 1:
+            no_stale = _plr_reference(score.astype(np.float64), last, valid, now, beta, 0.0)
+            np.testing.assert_allclose(
+                got, (1 - rho) * no_stale + rho * valid / valid.sum(), rtol=1e-5
+            )
+
+
+# -- SPDL --------------------------------------------------------------------------------
+
+
+def _spdl(**kw):
+    args = dict(num_scenarios=64, penalty=1.0, offset=0, max_kl=0.05)
+    args.update(kw)
+    return SPDL(SPEC, **args)
+
+
+def test_spdl_trust_region_and_moves_toward_high_values():
+    cur = _spdl(offset=1000)  # alpha = 0 throughout
+    lib, _ = _library(8, 3)
+    state = cur.init(jax.random.PRNGKey(0), lib)
+    update = jax.jit(cur.update)
+    means = [float(state.dist.mean[0])]
+    for i in range(6):  # values favour a high ball_vy (continuous gene 0)
+        res = _results(lib, 64, seed=i)._replace(init_value=state.z[:, 0] * 3 + 1)
+        new = update(jax.random.PRNGKey(i), state, res)
+        d = float(kl(state.dist, new.dist))
+        assert 0 < d <= cur.max_kl + 1e-6, d
+        assert float(new.alpha) == 0.0 and int(new.updates) == i + 1
+        assert bool(jnp.all(genome.is_valid(new.current, SPEC, lib.size, False)))
+        state = new
+        means.append(float(state.dist.mean[0]))
+    assert all(b > a for a, b in zip(means, means[1:], strict=False)), means
+    wide = ContextDist(jnp.array([1.5]), jnp.array([1.0]), jnp.array([3.0, -3.0, 0.0]))
+    sc, _, _ = cur.sample(jax.random.PRNGKey(1), wide, lib)
+    assert bool(jnp.all(genome.is_valid(sc, SPEC, lib.size, False)))
+    assert float(sc.psi[:, 0].max()) == 1.0 and float(sc.psi[:, 0].min()) < 1.0  # clipped
+
+
+def test_spdl_alpha_rule():
+    cur = _spdl(offset=2, penalty=0.5)
+    dist = cur.start()
+    values = jnp.array([1.0, 2.0, 3.0])
+    assert float(cur.alpha(dist, values, jnp.int32(1))) == 0.0
+    want = 0.5 * 2.0 / float(kl(dist, cur.target()))
+    np.testing.assert_allclose(float(cur.alpha(dist, values, jnp.int32(2))), want, rtol=1e-5)
+    assert float(cur.alpha(dist, -values, jnp.int32(5))) == 0.0  # max(mean V, 0)
+
+
+def test_spdl_rejects_non_binary_discrete_genes():
+    spec = genome.GenomeSpec((0.0, 0.0), (1.0, 3.0), (False, True))
+    with pytest.raises(ValueError, match="binary"):
+        SPDL(spec, 8, 1.0, 0, 0.05)
+
+
+# -- GC ----------------------------------------------------------------------------------
+
+
+def test_gc_parents_only_from_failures():
+    cur = GeneticCurriculum(SPEC, ENV, ACTOR, num_scenarios=64, eval_size=32, mutation_rate=0.1)
+    eval_set = genome.random_scenarios(jax.random.PRNGKey(0), SPEC, 32, 5, False)
+    outcome = jnp.asarray(np.random.default_rng(0).choice([1.0, 1.0, 0.0, -1.0], 32))
+    breed = jax.jit(cur.breed, static_argnums=4)
+    children, info = breed(jax.random.PRNGKey(1), eval_set, outcome, 5, True)
+    failed = set(np.flatnonzero(np.asarray(outcome) < 1))
+    assert failed and set(np.asarray(info["parents"])) <= failed
+    assert bool(jnp.all(genome.is_valid(children, SPEC, 5, False))) and children.num == 64
+    _, info = breed(jax.random.PRNGKey(1), eval_set, jnp.ones(32), 5, True)
+    assert len(set(np.asarray(info["parents"]))) > 16  # all won: uniform over all
+
+
+# -- MAESTRO -----------------------------------------------------------------------------
+
+
+def _maestro(**kw):
+    args = dict(
+        spec=SPEC,
+        num_scenarios=16,
+        buffer_size=16,
+        exploration=0.2,
+        replay_prob=0.5,
+        temperature=0.3,
+        staleness=0.3,
+    )
+    args.update(kw)
+    return LevelReplay(**args)
+
+
+def _buffer(cur, opponents, scores):
+    b = cur.buffer_size
+    n = len(opponents)
+    buf = cur.empty_buffer()
+    levels = genome.random_scenarios(jax.random.PRNGKey(5), SPEC, b, 8, False)
+    levels = levels.replace(opponent=levels.opponent.at[:n].set(jnp.asarray(opponents)))
+    return LevelBuffer(
+        levels=levels,
+        score=buf.score.at[:n].set(jnp.asarray(scores, jnp.float32)),
+        last_sampled=buf.last_sampled,
+        valid=buf.valid.at[:n].set(True),
+    )
+
+
+def test_maestro_coplayer_frequencies():
+    cur = _maestro(num_scenarios=6000, exploration=0.2)
+    buf = _buffer(cur, [1, 2, 3, 3, 5, 7], [0.1, 0.4, 0.2, 0.9, 0.5, 2.0])  # slot 7 unfilled
+    opp = np.asarray(
+        jax.jit(cur.choose_coplayers, static_argnums=3)(jax.random.PRNGKey(2), buf, 6, 8)
+    )
+    counts = np.bincount(opp, minlength=7)[1:]
+    want = np.full(6, 0.2 / 6)
+    want[2] += 0.8  # slot 3 holds the highest regret among the filled slots
+    assert counts.sum() == 6000
+    assert stats.chisquare(counts, 6000 * want).pvalue > 1e-3
+
+
+def test_maestro_replays_chosen_coplayer_and_keeps_best_levels():
+    cur = _maestro(num_scenarios=16, buffer_size=16, replay_prob=1.0, exploration=0.0)
+    buf = _buffer(cur, [2] * 10, np.linspace(0.1, 1.0, 10))
+    lib, _ = _library(8, 4)
+    sc, replayed, buf2 = jax.jit(cur.draw)(jax.random.PRNGKey(0), buf, jnp.int32(40), lib)
+    assert np.all(np.asarray(replayed) >= 0) and np.all(np.asarray(sc.opponent) == 2)
+    np.testing.assert_array_equal(sc.psi, buf.levels.psi[replayed])
+    assert np.all(np.asarray(buf2.last_sampled)[np.asarray(replayed)] == 40)
+    # Refresh replayed scores, then insert new levels: the buffer keeps the best 16.
+    new_levels = genome.random_scenarios(jax.random.PRNGKey(9), SPEC, 16, 4, False)
+    rep = jnp.full((16,), -1, jnp.int32).at[0].set(9)  # entry 9 (score 1.0) replayed
+    regret = jnp.asarray(np.linspace(0.05, 1.6, 16), jnp.float32).at[0].set(0.0)
+    out = jax.jit(cur.insert)(buf, new_levels, rep, regret, jnp.int32(40))
+    old_scores = np.r_[np.linspace(0.1, 1.0, 10)[:9], 0.0]  # entry 9 now scores 0
+    pool = np.r_[old_scores, np.asarray(regret)[1:]]
+    assert np.asarray(out.valid).all()
+    np.testing.assert_allclose(np.sort(np.asarray(out.score)), np.sort(pool)[-16:], rtol=1e-6)
+
+
+# -- ablations ---------------------------------------------------------------------------
+
+
+def _built(algo, **kw):
+    cfg = resolve(dataclasses.replace(TINY, algo=algo, **kw))
+    return curricula.make(algo, cfg, Tools(ENV, ACTOR))
+
+
+def test_ablation_switches():
+    gems = _built("gems")
+    assert gems.config.use_regret and gems.config.use_outcome and gems.config.use_crossover
+    assert not _built("gems_noregret").config.use_regret
+    assert not _built("gems_novic").config.use_outcome
+    assert not _built("gems_nocrossover").config.use_crossover
+    assert not gems.genopt_zero_action and _built("gems_noop").genopt_zero_action
+    nogenopt = _built("gems_nogenopt", scenarios=64)
+    lib, _ = _library(8, 3)
+    state = nogenopt.init(jax.random.PRNGKey(0), lib)
+    update = jax.jit(nogenopt.update)
+    for i in range(3):
+        assert np.all(np.asarray(state.opponent) >= 1)
+        state = update(jax.random.PRNGKey(i), state, _results(lib, 64, seed=i))
+    assert np.all(np.asarray(state.opponent) >= 1)
+    nogen = _built("gems_nogenetic", scenarios=64)
+    assert isinstance(nogen, LevelReplay) and not nogen.coplayer
+    sc = nogen.scenarios(nogen.init(jax.random.PRNGKey(0), lib))
+    assert np.any(np.asarray(sc.opponent) == 0)  # random search over the full genome
+
+
+class _OpponentActionReward:
+    """Pong wrapper whose reward is the opponent's |action| (the ego plays left)."""
+
+    def __init__(self, env):
+        self.env, self.spec = env, env.spec
+
+    def reset(self, key, psi):
+        return self.env.reset(key, psi)
+
+    def ego_mask(self, psi):
+        return self.env.ego_mask(psi)
+
+    def step(self, key, state, action):
+        state, obs, reward, done, info = self.env.step(key, state, action)
+        return state, obs, jnp.broadcast_to(jnp.abs(action[1, 0]), reward.shape), done, info
+
+
+@pytest.mark.parametrize("algo", ["gems_noop", "gems"])
+def test_noop_opponent_plays_zero_action(algo, fast_compile):
+    """The epoch's GenOpt opponent acts through the trainer: zero under No-OP, its
+    table (every action +-1) under GEMS (the control)."""
+    cfg = resolve(dataclasses.replace(TINY, algo=algo, steps=8 * 300))
+    learner = trainer.make_learner(cfg)
+    learner = learner._replace(env=_OpponentActionReward(learner.env))
+    ts = trainer.init_state(learner, jax.random.PRNGKey(0))
+    sc = ts.curriculum
+    sc = sc.replace(  # GenOpt everywhere, ego on the left, tables playing +-1
+        opponent=jnp.zeros_like(sc.opponent),
+        psi=sc.psi.at[:, 3].set(0.0),
+        genopt_action=jnp.sign(sc.genopt_action) + (sc.genopt_action == 0),
+    )
+    ts = ts.replace(curriculum=sc)
+    _, metrics = jax.jit(lambda s: trainer._epoch(learner, s))(ts)
+    assert float(metrics.genopt_share) == 1.0
+    if algo == "gems_noop":
+        assert float(metrics.mean_return) == 0.0
+    else:  # |a| = 1 every step of every episode
+        assert float(metrics.mean_return) >= 1.0
