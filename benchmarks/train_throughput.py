@@ -1,5 +1,6 @@
 """Trained env-steps/s of GEMS and of plain self-play PPO, same trainer, same
-settings, after compilation.
+settings, after compilation. PPO defaults here match the anchor
+(../shared/anchors/bench_pong_ppo.py: 4 passes x 4 minibatches).
 
     python benchmarks/train_throughput.py                      # CPU defaults
     python benchmarks/train_throughput.py --sizes 256x16 1024x64 --hidden 64 256
@@ -65,6 +66,8 @@ def main(argv=None):
     ap.add_argument("--hidden", nargs="+", type=int, default=[64, 256], help="widths of 2 layers")
     ap.add_argument("--rollout-len", type=int, default=100)
     ap.add_argument("--rollouts", type=int, default=3)
+    ap.add_argument("--update-epochs", type=int, default=4, help="PPO passes (anchor: 4)")
+    ap.add_argument("--minibatches", type=int, default=4, help="PPO minibatches (anchor: 4)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--full-library", action="store_true", help="also time a full library")
     args = ap.parse_args(argv)
@@ -89,7 +92,11 @@ def main(argv=None):
                             rollout_len=args.rollout_len,
                             rollouts_per_epoch=args.rollouts,
                             quiet=True,
-                            ppo=PPOConfig(hidden=(h, h)),
+                            ppo=PPOConfig(
+                                hidden=(h, h),
+                                update_epochs=args.update_epochs,
+                                num_minibatches=args.minibatches,
+                            ),
                         )
                     )
                     rate, epoch_s, comp = measure(cfg, args.repeats, full)
