@@ -56,6 +56,11 @@ class BaselineConfig:
     """PSRO: games per payoff-matrix entry (Table 9: 30; 10 for ACM and Ant)."""
     psro_solver_iters: int = 2000
     """PSRO: iterations of the meta-solver (regret matching, average strategy)."""
+    psro_eval_chunk: int = 16
+    """PSRO: library slots evaluated per call (chunk x match-times games at once); the
+    calls stop after the last filled slot, so the evaluation cost grows with the
+    filled library, in steps of this many slots. Larger: fewer, wider calls
+    (better use of a GPU); smaller: a finer step."""
     gc_eval_size: int | None = None
     """GC: evaluation set size N_E (Table 9: 200; 300 for ACM and Ant)."""
     spdl_penalty: float | None = None
@@ -119,6 +124,12 @@ class TrainConfig:
     """L_max: rows of a GenOpt action table."""
     library_capacity: int = 256
     """Checkpoints kept in the opponent library (a ring: the oldest is replaced)."""
+    devices: int | None = None
+    """Devices to spread the seeds (or, when they do not divide, the scenarios) over;
+    None: every visible device. See gemsjax.parallel."""
+    distributed: bool = False
+    """Call jax.distributed.initialize() first (several hosts: run the same command
+    on each; see docs/performance.md)."""
     epochs_per_chunk: int = 5
     """Epochs per compiled call (between progress lines and checkpoints)."""
     log_every_chunks: int = 1
@@ -234,10 +245,12 @@ def _check(c: TrainConfig, spec) -> None:
     need(c.genopt_rows >= 1, f"--genopt-rows must be >= 1, got {c.genopt_rows}")
     need(c.library_capacity >= 1, f"--library-capacity must be >= 1, got {c.library_capacity}")
     need(c.epochs_per_chunk >= 1, "--epochs-per-chunk must be >= 1")
+    need(c.devices is None or c.devices >= 1, f"--devices must be >= 1, got {c.devices}")
     need(c.log_every_chunks >= 1, "--log-every-chunks must be >= 1")
     b = c.baselines
     need(b.psro_match_times >= 1, "--baselines.psro-match-times must be >= 1")
     need(b.psro_solver_iters >= 1, "--baselines.psro-solver-iters must be >= 1")
+    need(b.psro_eval_chunk >= 1, "--baselines.psro-eval-chunk must be >= 1")
     need(b.gc_eval_size >= 1, "--baselines.gc-eval-size must be >= 1")
     need(b.spdl_penalty >= 0, "--baselines.spdl-penalty must be >= 0")
     need(b.spdl_offset >= 0, "--baselines.spdl-offset must be >= 0")

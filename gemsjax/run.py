@@ -14,7 +14,7 @@ import jax
 import numpy as np
 
 from gemsjax import checkpoint as ckpt
-from gemsjax import trainer
+from gemsjax import parallel, trainer
 from gemsjax.config import TrainConfig, resolve
 
 
@@ -63,16 +63,24 @@ def _fmt_time(s: float) -> str:
 def train(config: TrainConfig, log=print) -> Path:
     """Train, writing the run folder; returns its path."""
     cfg, run_dir, resuming = prepare(config)
-    learner = trainer.make_learner(cfg)
+    if cfg.distributed:
+        parallel.initialize_distributed()
+    mesh = parallel.make_mesh(cfg.devices)
+    learner = trainer.make_learner(cfg, mesh=mesh)
     seeds = [cfg.seed + i for i in range(cfg.num_seeds)]
     states = trainer.init_states(learner, seeds)
+    writer = parallel.is_writer()
+    if mesh is not None and not cfg.quiet:
+        log(f"{mesh.size} devices, placement: {learner.placement}")
     if resuming:
-        states = ckpt.load_checkpoint(run_dir, cfg, states)
+        states = ckpt.load_checkpoint(run_dir, cfg, parallel.to_host(states))
+        sharding = parallel.state_sharding(mesh, learner.placement)
+        states = jax.device_put(states, sharding) if sharding is not None else states
         log(f"resuming {run_dir} at epoch {int(np.asarray(states.epoch)[0])}")
-    else:
+    elif writer:
         run_dir.mkdir(parents=True, exist_ok=True)
         ckpt.save_config(run_dir, cfg)
-        ckpt.save_checkpoint(run_dir, cfg, states)
+        ckpt.save_checkpoint(run_dir, cfg, parallel.to_host(states))
     total_epochs = cfg.num_epochs
     done_epochs = int(np.asarray(states.epoch)[0])
     compiled: dict[int, object] = {}
@@ -94,7 +102,7 @@ def train(config: TrainConfig, log=print) -> Path:
                 log(f"compiled a chunk of {n} epoch(s) in {time.perf_counter() - t0:.1f}s")
         t0 = time.perf_counter()
         states, metrics = compiled[n](states)
-        metrics = jax.tree.map(np.asarray, metrics)  # blocks until the chunk is done
+        metrics = parallel.to_host(metrics)  # blocks until the chunk is done
         dt = time.perf_counter() - t0
         chunk_steps = n * cfg.steps_per_epoch * cfg.num_seeds
         train_time += dt
@@ -106,16 +114,19 @@ def train(config: TrainConfig, log=print) -> Path:
                 f"The last good checkpoint (epoch {done_epochs}) is kept in {run_dir}"
             )
         rate = chunk_steps / dt
+        done_epochs += n
+        host_states = parallel.to_host(states)
+        if not writer:
+            continue
         with open(metrics_path, "a") as f:
             for e in range(n):
                 for s_i, seed in enumerate(seeds):
-                    row = {"epoch": done_epochs + e + 1, "seed": seed}
+                    row = {"epoch": done_epochs - n + e + 1, "seed": seed}
                     row.update({k: float(v[s_i, e]) for k, v in metrics._asdict().items()})
                     row["env_steps"] = int(row["env_steps"])
                     row["steps_per_s"] = rate
                     f.write(json.dumps(row) + "\n")
-        done_epochs += n
-        ckpt.save_checkpoint(run_dir, cfg, states)
+        ckpt.save_checkpoint(run_dir, cfg, host_states)
         chunk_i += 1
         if not cfg.quiet and (chunk_i % cfg.log_every_chunks == 0 or done_epochs == total_epochs):
             last = {k: float(np.mean(v[:, -1])) for k, v in metrics._asdict().items()}
@@ -128,8 +139,8 @@ def train(config: TrainConfig, log=print) -> Path:
                 f"ETA {_fmt_time(eta)}"
             )
             sys.stdout.flush()
-    actor = jax.tree.map(np.asarray, states.params["actor"])
-    ckpt.save_agent(run_dir, cfg, actor)
+    if writer:
+        ckpt.save_agent(run_dir, cfg, parallel.to_host(states.params["actor"]))
     if not cfg.quiet and train_time > 0:
         log(
             f"done: {train_steps:,} trained env steps in {train_time:.1f}s of training "

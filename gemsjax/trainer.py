@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from flax import struct
 
 import envs_jax
-from gemsjax import genopt, library, ppo
+from gemsjax import genopt, library, parallel, ppo
 from gemsjax.config import TrainConfig
 from gemsjax.curricula.base import Curriculum, EpochResults, Tools
 from gemsjax.networks import Actor, Critic, sample_action
@@ -69,10 +69,17 @@ class Learner(NamedTuple):
     actor: Actor
     critic: Critic
     tx: Any
+    mesh: Any = None  # jax.sharding.Mesh over several devices, or None
+    placement: str | None = None  # "seeds", "batch" or None (gemsjax.parallel)
+
+    def shard(self, x):
+        """Split the scenario axis over devices under the "batch" placement."""
+        return parallel.shard_scenarios(x, self.mesh, self.placement)
 
 
-def make_learner(config: TrainConfig, curriculum: Curriculum | None = None) -> Learner:
-    """``config`` must be resolved (:func:`gemsjax.config.resolve`)."""
+def make_learner(config: TrainConfig, curriculum: Curriculum | None = None, mesh=None) -> Learner:
+    """``config`` must be resolved (:func:`gemsjax.config.resolve`); ``mesh`` (from
+    :func:`gemsjax.parallel.make_mesh`) spreads the program over devices."""
     from gemsjax import curricula
 
     base_env = envs_jax.make(config.env)
@@ -81,7 +88,10 @@ def make_learner(config: TrainConfig, curriculum: Curriculum | None = None) -> L
     actor = Actor(spec.act_dim, p.hidden, p.activation, p.init_log_std)
     critic = Critic(p.hidden, p.activation)
     cur = curriculum or curricula.make(config.algo, config, Tools(base_env, actor))
-    return Learner(config, envs_jax.AutoReset(base_env), cur, actor, critic, ppo.make_optimizer(p))
+    how = parallel.placement(mesh, config.num_seeds, config.scenarios)
+    return Learner(
+        config, envs_jax.AutoReset(base_env), cur, actor, critic, ppo.make_optimizer(p), mesh, how
+    )
 
 
 def init_state(learner: Learner, key: jax.Array) -> TrainState:
@@ -107,7 +117,9 @@ def init_state(learner: Learner, key: jax.Array) -> TrainState:
 def init_states(learner: Learner, seeds) -> TrainState:
     """Stacked states, one per seed (leading axis)."""
     keys = jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
-    return jax.jit(jax.vmap(lambda k: init_state(learner, k)))(keys)
+    sharding = parallel.state_sharding(learner.mesh, learner.placement)
+    init = jax.jit(jax.vmap(lambda k: init_state(learner, k)), out_shardings=sharding)
+    return init(keys)
 
 
 def team_slots(ego_mask: jax.Array, team_size: int):
@@ -136,9 +148,9 @@ def _epoch(learner: Learner, ts: TrainState):
     key, k_reset, k_roll, k_cur = jax.random.split(ts.key, 4)
 
     sc = cur.scenarios(ts.curriculum)
-    psi = jnp.broadcast_to(sc.psi[:, None], (M, E, spec.psi_dim))
+    psi = learner.shard(jnp.broadcast_to(sc.psi[:, None], (M, E, spec.psi_dim)))
     reset_keys = jax.random.split(k_reset, M * E).reshape(M, E, -1)
-    env_state, obs = jax.vmap(jax.vmap(env.reset))(reset_keys, psi)
+    env_state, obs = learner.shard(jax.vmap(jax.vmap(env.reset))(reset_keys, psi))
     ego_idx, ego_valid, opp_idx, opp_valid = team_slots(jax.vmap(env.ego_mask)(sc.psi), T)
     # The ego critic's value of each scenario's first observation (SPDL's V(c)).
     first_obs = _take_agents(obs[:, :1], ego_idx)[:, 0]  # [M, T, D]
@@ -148,7 +160,7 @@ def _epoch(learner: Learner, ts: TrainState):
     # One-hot seat maps [M, T, N] to scatter per-side actions back onto agents.
     ego_seats = jax.nn.one_hot(ego_idx, N) * ego_valid[..., None]
     opp_seats = jax.nn.one_hot(opp_idx, N) * opp_valid[..., None]
-    opp_params = library.gather(ts.library, sc.opponent)  # once per scenario
+    opp_params = learner.shard(library.gather(ts.library, sc.opponent))  # once per scenario
     use_genopt = (sc.opponent == 0)[:, None, None, None]
     weight = jnp.broadcast_to(ego_valid[:, None, :], (M, E, T)).astype(jnp.float32)
     opp_apply = jax.vmap(learner.actor.apply)
@@ -174,6 +186,7 @@ def _epoch(learner: Learner, ts: TrainState):
         env_state, obs, reward, done, info = jax.vmap(jax.vmap(env.step))(
             step_keys, env_state, action
         )
+        env_state, obs = learner.shard((env_state, obs))
         ego_reward = _take_agents(reward, ego_idx)
         outcome = jnp.where(done, info["outcome"], 0.0)
         wins = wins + (outcome > 0).sum(1)
@@ -263,4 +276,7 @@ def make_chunk(learner: Learner, num_epochs: int):
     def one_seed(ts):
         return jax.lax.scan(lambda s, _: _epoch(learner, s), ts, None, length=num_epochs)
 
-    return jax.jit(jax.vmap(one_seed), donate_argnums=0)
+    sharding = parallel.state_sharding(learner.mesh, learner.placement)
+    return jax.jit(
+        jax.vmap(one_seed), donate_argnums=0, in_shardings=sharding, out_shardings=sharding
+    )
