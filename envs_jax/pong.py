@@ -22,7 +22,7 @@ aiming, and a player that only follows the ball's height can be beaten.
 Observation of each agent, from its own side (own paddle always on the left, x
 mirrored for the right paddle): ``[ball x, ball y, ball vx, ball vy, own paddle y,
 opponent paddle y]``, positions mapped to [-1, 1] and speeds divided by their
-serve maxima (spin may take the vertical speed to 2).
+serve maxima (spin may take the vertical speed to 3.3).
 
 Smooth surrogate (for gradients, paper games have +-1 rewards only): with
 ``dense_weight > 0`` each agent also gets ``-dense_weight * |ball y - own paddle
@@ -41,12 +41,14 @@ from envs_jax.base import Env, EnvSpec, Gene, side_outcome
 
 # Game constants (ours; see module docstring). Units: field widths per agent step.
 BALL_VX = 0.02  # constant horizontal speed: 50 steps edge to edge
-MAX_BALL_VY = 0.03  # fastest vertical serve
-MAX_SPIN_VY = 0.06  # cap on the vertical speed after spin
-PADDLE_SPEED = 0.035  # > MAX_BALL_VY: a tracking paddle reaches every serve
+MAX_BALL_VY = 0.015  # fastest vertical serve
+MAX_SPIN_VY = 0.05  # cap on the vertical speed after spin
+PADDLE_SPEED = 0.02  # > MAX_BALL_VY: a tracking paddle reaches every serve; < MAX_SPIN_VY:
+# a paddle that only follows the ball's height loses to spin, so ties between learned
+# players stay rare (a first version with a paddle faster than any ball gave 80% ties)
 PADDLE_HALF = 0.1  # half the paddle's height
 BALL_RADIUS = 0.01
-SPIN = 1.0  # vy gained per unit of (hit offset / PADDLE_HALF), in MAX_BALL_VY
+SPIN = 2.0  # vy gained per unit of (hit offset / PADDLE_HALF), in MAX_BALL_VY
 
 
 @struct.dataclass

@@ -1,6 +1,7 @@
 """The baseline curricula (PSRO, GC+FSP, SPDL+FSP, MAESTRO) and the GEMS ablations:
-every registered method end to end on tiny Pong, then each method's own rules
-(meta-solver, payoff matrix, PLR distribution, SPDL trust region, GC parents,
+every registered method end to end on every 2-D game (tiny runs), then each
+method's own rules (meta-solver, payoff matrix and its chunked evaluation, PLR
+distribution and replay frequencies, SPDL trust region and KL penalty, GC parents,
 MAESTRO's co-player choice and buffer, the ablation switches)."""
 
 import dataclasses
@@ -14,7 +15,7 @@ from scipy import optimize, stats
 
 import envs_jax
 from gemsjax import checkpoint, curricula, evaluation, genome, library, trainer
-from gemsjax.config import PPOConfig, TrainConfig, resolve
+from gemsjax.config import BaselineConfig, PPOConfig, TrainConfig, resolve
 from gemsjax.curricula import plr
 from gemsjax.curricula.base import EpochResults, Tools
 from gemsjax.curricula.gc import GeneticCurriculum
@@ -24,55 +25,97 @@ from gemsjax.curricula.spdl import SPDL, ContextDist, kl
 from gemsjax.networks import Actor
 from gemsjax.run import train
 
-TINY = TrainConfig(
-    env="pong",
-    scenarios=8,
-    rollout_len=75,
-    steps=8 * 300 * 2,
-    quiet=True,
-    library_capacity=8,
-    ppo=PPOConfig(hidden=(16, 16), num_minibatches=2, update_epochs=1),
-)
+GAMES = ("pong", "volley", "simple_adversary")
+
+
+def _tiny(env="pong", epochs=2, **kw):
+    """As small a run as the trainer allows: 4 scenarios, one rollout of a whole
+    episode per epoch, one PPO pass of one minibatch, a 2x8 network."""
+    max_steps = envs_jax.make(env).spec.max_steps
+    args = dict(
+        env=env,
+        scenarios=4,
+        rollout_len=max_steps,
+        rollouts_per_epoch=1,
+        steps=4 * max_steps * epochs,
+        quiet=True,
+        library_capacity=4,
+        ppo=PPOConfig(hidden=(8, 8), num_minibatches=1, update_epochs=1),
+    )
+    args.update(kw)
+    return TrainConfig(**args)
+
+
+TINY = _tiny()
 NO_GENOPT = {"fsp", "selfplay", "psro", "gc_fsp", "spdl_fsp", "maestro", "gems_nogenopt"}
 ENV = envs_jax.make("pong")
 SPEC = genome.GenomeSpec.from_env_spec(ENV.spec)
 ACTOR = Actor(1, (16, 16))
 
 
+FAST_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+"""XLA CPU's older fusion emitters: a third of the compile time of a training chunk
+on a small CPU (the MLIR fusion emitters dominate it)."""
+
+
 @pytest.fixture(scope="module")
 def fast_compile():
     """XLA's optimisations off while the end-to-end runs compile (same programs,
-    a fraction of the compile time on a small CPU)."""
+    a fraction of the compile time on a small CPU), and on the CPU the older
+    fusion emitters for every ``Lowered.compile`` (the training chunks)."""
     old = jax.config.values["jax_disable_most_optimizations"]
     jax.config.update("jax_disable_most_optimizations", True)
-    yield
+    options = {}
+    if jax.default_backend() == "cpu":
+        try:  # an option this XLA no longer knows is left out
+            jax.jit(jnp.sin).lower(1.0).compile(compiler_options=FAST_CPU_OPTIONS)
+            options = FAST_CPU_OPTIONS
+        except jax.errors.JaxRuntimeError:
+            pass
+    compile_ = jax.stages.Lowered.compile
+
+    def compile_fast(self, compiler_options=None, **kw):
+        return compile_(self, compiler_options={**options, **(compiler_options or {})}, **kw)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(jax.stages.Lowered, "compile", compile_fast)
+        yield
     jax.config.update("jax_disable_most_optimizations", old)
 
 
+def _compiled(fn, *args):
+    """``fn`` jitted and compiled for ``args`` through ``Lowered.compile`` (so with
+    ``fast_compile``'s CPU options)."""
+    return jax.jit(fn).lower(*args).compile()
+
+
 @pytest.mark.parametrize("algo", curricula.registered())
-def test_trains_end_to_end(algo, tmp_path, fast_compile):
-    cfg = dataclasses.replace(TINY, algo=algo, out=str(tmp_path / algo))
+@pytest.mark.parametrize("env", GAMES)
+def test_trains_end_to_end(env, algo, tmp_path, fast_compile):
+    cfg = _tiny(env, algo=algo, out=str(tmp_path / algo))
     run_dir = train(cfg)
     rows = [json.loads(line) for line in open(run_dir / checkpoint.METRICS)]
     assert len(rows) == 2
     assert all(np.isfinite(v) for r in rows for v in r.values())
     extra = [r["extra_steps"] for r in rows]
-    if algo == "psro":  # epoch 1: 1 other slot, epoch 2: 2; 30 games of 300 steps each
-        assert extra == [30 * 300, 30 * 300 * 3]
-    elif algo == "gc_fsp":  # the evaluation set is M = 8 games of 300 steps per epoch
-        assert extra == [8 * 300, 8 * 300 * 2]
+    rcfg = resolve(cfg)
+    t = envs_jax.make(env).spec.max_steps
+    if algo == "psro":  # epoch 1: 1 other slot, epoch 2: 2; match_times games each
+        k = rcfg.baselines.psro_match_times
+        assert extra == [k * t, k * t * 3]
+    elif algo == "gc_fsp":  # the evaluation set is M = 4 games per epoch
+        assert extra == [4 * t, 4 * t * 2]
     else:
         assert extra == [0, 0]
     if algo in NO_GENOPT:
         assert all(r["genopt_share"] == 0 for r in rows)
-    rcfg = resolve(cfg)
     learner = trainer.make_learner(rcfg)
     template = jax.eval_shape(lambda: trainer.init_states(learner, [0]))
     states = checkpoint.load_checkpoint(run_dir, rcfg, template)
     sc = jax.vmap(learner.curriculum.scenarios)(states.curriculum)
     sc = jax.tree.map(lambda x: x[0], sc)
     ok = genome.is_valid(sc, learner.curriculum.spec, states.library.size[0], algo not in NO_GENOPT)
-    assert bool(jnp.all(ok)) and sc.num == 8
+    assert bool(jnp.all(ok)) and sc.num == 4
 
 
 # -- PSRO --------------------------------------------------------------------------------
@@ -94,9 +137,12 @@ def _lp_nash(a):
     return res.x[:n], res.x[n]
 
 
+SOLVE = jax.jit(solve_nash, static_argnums=2)
+
+
 def test_meta_solver_matches_linprog():
     rng = np.random.default_rng(0)
-    solve = jax.jit(solve_nash, static_argnums=2)
+    solve = SOLVE
     for n, filled in [(3, 3), (5, 5), (8, 8), (8, 5), (16, 11)]:
         a = _antisymmetric(rng, n)
         mask = np.arange(n) < filled
@@ -107,6 +153,24 @@ def test_meta_solver_matches_linprog():
         assert abs(value) < 1e-7  # a symmetric zero-sum game has value 0
         assert (sub @ lp).max() < 1e-7
         assert (sub @ x[:filled]).max() < 0.05  # exploitability of the mixture
+
+
+RPS = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])
+
+
+def test_meta_solver_rock_paper_scissors_and_dominated_strategies():
+    x = np.asarray(SOLVE(jnp.asarray(RPS), jnp.ones(3, bool), 2000))
+    np.testing.assert_allclose(x, 1 / 3, atol=0.02)
+    # RPS plus a fourth strategy that loses to all three: it gets no weight.
+    a = np.pad(RPS, ((0, 1), (0, 1)))
+    a[3, :3], a[:3, 3] = -1.0, 1.0
+    x = np.asarray(SOLVE(jnp.asarray(a), jnp.ones(4, bool), 2000))
+    assert x[3] < 0.01 and abs(x.sum() - 1) < 1e-5
+    np.testing.assert_allclose(x[:3], 1 / 3, atol=0.02)
+    # Strategy 1 beats both others (2 beats 0): the mixture concentrates on it.
+    a = np.array([[0.0, -1.0, 0.5], [1.0, 0.0, 1.0], [-0.5, -1.0, 0.0]])
+    x = np.asarray(SOLVE(jnp.asarray(a), jnp.ones(3, bool), 2000))
+    assert x[1] > 0.99, x
 
 
 def test_sample_opponents_follow_mixture():
@@ -147,7 +211,7 @@ def test_psro_payoff_row_matches_direct_play(fast_compile):
     prior = jnp.zeros((cap, cap)).at[0, 1].set(0.25).at[1, 0].set(-0.25)
     state = state.replace(payoff=prior, eval_steps=jnp.int32(100))
     key = jax.random.PRNGKey(7)
-    update = jax.jit(cur.update)
+    update = _compiled(cur.update, key, state, _results(lib, 8))
     new = update(key, state, _results(lib, 8))
     m = np.asarray(new.payoff)
     np.testing.assert_allclose(m, -m.T)
@@ -160,7 +224,9 @@ def test_psro_payoff_row_matches_direct_play(fast_compile):
     slots = jnp.repeat(jnp.arange(cap), k)
     opp = evaluation.batched_actor_policy(ACTOR, jax.tree.map(lambda b: b[slots], lib.params))
     ego = evaluation.actor_policy(ACTOR, params[2])
-    direct = jax.jit(lambda p, kk: evaluation.play(ENV, ego, opp, p, kk))(psi, k_play)
+    direct = _compiled(lambda p, kk: evaluation.play(ENV, ego, opp, p, kk), psi, k_play)(
+        psi, k_play
+    )
     row = np.asarray(direct.outcome).reshape(cap, k).mean(-1)
     np.testing.assert_allclose(m[2, :2], row[:2], atol=1e-6)
     # Seats balanced: the role gene alternates within each slot's games.
@@ -176,6 +242,37 @@ def test_psro_payoff_row_matches_direct_play(fast_compile):
     np.testing.assert_allclose(m2, -m2.T)
     np.testing.assert_array_equal(m2[1:, 1:], m[1:, 1:])
     assert int(new2.eval_steps) == int(new.eval_steps) + 3 * k * 300
+
+
+def test_psro_evaluation_stops_after_the_last_filled_chunk(fast_compile):
+    """Chunks of 2 slots (capacity 5: the last chunk is shifted back to slots 3-4)
+    give the rows of one call over the whole capacity for every filled slot, vmapped
+    over seeds of different library sizes (exactly: Pong draws nothing from its
+    keys); slots past the last filled chunk are not played (0)."""
+    lib3, params = _library(5, 3)
+    lib5 = library.add(library.add(lib3, params[0]), params[1])
+    lib1 = lib5.replace(size=jnp.int32(1), added=jnp.int32(1))  # others: stale params
+    libs = jax.tree.map(lambda *x: jnp.stack(x), lib3, lib5, lib1)
+    keys = jax.random.split(jax.random.PRNGKey(4), 3)
+    slots = jnp.array([2, 4, 0])
+    rows = {}
+    for chunk in (2, 16):
+        cur = PSRO(SPEC, ENV, ACTOR, 8, match_times=2, solver_iters=10, eval_chunk=chunk)
+        rows[chunk] = np.asarray(
+            _compiled(jax.vmap(cur.payoff_row), keys, libs, slots)(keys, libs, slots)
+        )
+    chunked, whole = rows[2], rows[16]
+    np.testing.assert_array_equal(chunked[0, :4], whole[0, :4])  # chunks [0, 1], [2, 3]
+    np.testing.assert_array_equal(chunked[1], whole[1])  # [0, 1], [2, 3], [3, 4]
+    np.testing.assert_array_equal(chunked[2, :2], whole[2, :2])  # [0, 1] only
+    assert np.all(chunked[0, 4:] == 0) and np.all(chunked[2, 2:] == 0)
+    assert np.any(whole[2, 2:] != 0)  # the single call did play those slots
+
+
+def test_psro_eval_chunk_setting():
+    assert _built("psro", baselines=BaselineConfig(psro_eval_chunk=3)).eval_chunk == 3
+    with pytest.raises(ValueError, match="psro-eval-chunk"):
+        _built("psro", baselines=BaselineConfig(psro_eval_chunk=0))
 
 
 # -- PLR ---------------------------------------------------------------------------------
@@ -225,6 +322,19 @@ def test_plr_distribution_matches_numpy():
             )
 
 
+def test_plr_replays_high_scores_more_often():
+    """Over many draws (fixed seed) each entry's frequency follows its rank: the
+    higher the score, the more often it is replayed; invalid entries never."""
+    score = jnp.array([0.2, 0.9, 0.0, 0.5, 0.7, 0.1, 3.0, 0.3])  # not in index order
+    valid = jnp.array([True] * 5 + [False] + [True] * 2)
+    probs = plr.replay_distribution(score, jnp.zeros(8, jnp.int32), valid, 10, 1.0, 0.3)
+    counts = np.bincount(np.asarray(plr.sample(jax.random.PRNGKey(0), probs, 20_000)), minlength=8)
+    order = np.argsort(-np.where(np.asarray(valid), np.asarray(score), -np.inf))[:7]
+    assert counts[5] == 0 and np.all(np.diff(counts[order]) < 0), counts[order]
+    want = np.asarray(probs, np.float64)[order]
+    assert stats.chisquare(counts[order], 20_000 * want / want.sum()).pvalue > 1e-3
+
+
 # -- SPDL --------------------------------------------------------------------------------
 
 
@@ -234,11 +344,19 @@ def _spdl(**kw):
     return SPDL(SPEC, **args)
 
 
-def test_spdl_trust_region_and_moves_toward_high_values():
-    cur = _spdl(offset=1000)  # alpha = 0 throughout
+SPDL_OFFSET = 10
+
+
+@pytest.fixture(scope="module")
+def spdl():
+    """One SPDL teacher (offset 10) and its jitted update, compiled once."""
+    cur = _spdl(offset=SPDL_OFFSET)
     lib, _ = _library(8, 3)
-    state = cur.init(jax.random.PRNGKey(0), lib)
-    update = jax.jit(cur.update)
+    return cur, jax.jit(cur.update), lib, cur.init(jax.random.PRNGKey(0), lib)
+
+
+def test_spdl_trust_region_and_moves_toward_high_values(spdl):
+    cur, update, lib, state = spdl  # 6 updates, all before the offset: alpha = 0
     means = [float(state.dist.mean[0])]
     for i in range(6):  # values favour a high ball_vy (continuous gene 0)
         res = _results(lib, 64, seed=i)._replace(init_value=state.z[:, 0] * 3 + 1)
@@ -254,6 +372,53 @@ def test_spdl_trust_region_and_moves_toward_high_values():
     sc, _, _ = cur.sample(jax.random.PRNGKey(1), wide, lib)
     assert bool(jnp.all(genome.is_valid(sc, SPEC, lib.size, False)))
     assert float(sc.psi[:, 0].max()) == 1.0 and float(sc.psi[:, 0].min()) < 1.0  # clipped
+
+
+def _spdl_step(spdl, updates, value):
+    """One teacher update from the start distribution after ``updates`` updates,
+    every scenario valued ``value``; returns (old state, new state)."""
+    _, update, lib, state = spdl
+    state = state.replace(updates=jnp.int32(updates))
+    values = jnp.broadcast_to(jnp.asarray(value, jnp.float32), (64,))
+    return state, update(
+        jax.random.PRNGKey(1), state, _results(lib, 64)._replace(init_value=values)
+    )
+
+
+def test_spdl_moves_toward_target_only_past_offset_with_positive_values(spdl):
+    cur = spdl[0]
+    to_target = lambda st: float(kl(st.dist, cur.target()))  # noqa: E731
+    # Before the offset alpha = 0: flat values give the objective no slope at all,
+    # so the distribution stays where it is, however good the values.
+    for value in (2.0, 0.0, -2.0):
+        old, new = _spdl_step(spdl, SPDL_OFFSET - 1, value)
+        assert float(new.alpha) == 0.0
+        jax.tree.map(np.testing.assert_array_equal, new.dist, old.dist)
+    # Past the offset with a positive mean value: alpha = zeta * mean V / KL(p || mu)
+    # and the step pulls toward the target (inside the trust region).
+    old, new = _spdl_step(spdl, SPDL_OFFSET, 2.0)
+    want = cur.penalty * 2.0 / to_target(old)
+    np.testing.assert_allclose(float(new.alpha), want, rtol=1e-5)
+    assert to_target(new) < to_target(old) - 0.05, (to_target(old), to_target(new))
+    assert float(kl(old.dist, new.dist)) <= cur.max_kl + 1e-6
+    # Past the offset with mean V <= 0: alpha stays 0, no pull.
+    for value in (0.0, -2.0):
+        old, new = _spdl_step(spdl, SPDL_OFFSET + 5, value)
+        assert float(new.alpha) == 0.0
+        jax.tree.map(np.testing.assert_array_equal, new.dist, old.dist)
+    _, new = _spdl_step(spdl, SPDL_OFFSET, np.random.default_rng(0).normal(size=64) - 2.0)
+    assert float(new.alpha) == 0.0  # noisy values of negative mean
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="spdl.teacher_step: values flat up to float32 rounding (mean V not exact) "
+    "leave V - mean V ~ 1e-8, which the 1e-8 floor of the MAD scale and Adam's scale "
+    "invariance turn into a full trust-region step in a random direction",
+)
+def test_spdl_flat_values_with_rounding_do_not_move(spdl):
+    old, new = _spdl_step(spdl, 0, 0.7)
+    assert float(kl(old.dist, new.dist)) < 1e-6
 
 
 def test_spdl_alpha_rule():
@@ -330,6 +495,20 @@ def test_maestro_coplayer_frequencies():
     want[2] += 0.8  # slot 3 holds the highest regret among the filled slots
     assert counts.sum() == 6000
     assert stats.chisquare(counts, 6000 * want).pvalue > 1e-3
+
+
+def test_maestro_replays_high_regret_levels_more_often():
+    """All draws replay (p = 1, lambda = 0) from co-player 2, the one holding the
+    highest regret; its levels come back more often the higher their score."""
+    cur = _maestro(num_scenarios=20_000, replay_prob=1.0, exploration=0.0, temperature=1.0)
+    scores = [0.3, 1.0, 0.1, 0.6, 0.8, 0.2, 0.05, 0.25, 0.15]
+    buf = _buffer(cur, [2, 2, 3, 2, 2, 3, 2, 3, 3], scores)  # 9 of 16: half full
+    lib, _ = _library(8, 4)
+    _, replayed, _ = jax.jit(cur.draw)(jax.random.PRNGKey(3), buf, jnp.int32(50), lib)
+    counts = np.bincount(np.asarray(replayed), minlength=16)
+    own = np.array([1, 4, 3, 0, 6])  # co-player 2's entries by descending score
+    assert counts.sum() == 20_000 and counts[own].sum() == 20_000
+    assert np.all(np.diff(counts[own]) < 0), counts[own]
 
 
 def test_maestro_replays_chosen_coplayer_and_keeps_best_levels():
@@ -412,7 +591,7 @@ def test_noop_opponent_plays_zero_action(algo, fast_compile):
         genopt_action=jnp.sign(sc.genopt_action) + (sc.genopt_action == 0),
     )
     ts = ts.replace(curriculum=sc)
-    _, metrics = jax.jit(lambda s: trainer._epoch(learner, s))(ts)
+    _, metrics = _compiled(lambda s: trainer._epoch(learner, s), ts)(ts)
     assert float(metrics.genopt_share) == 1.0
     if algo == "gems_noop":
         assert float(metrics.mean_return) == 0.0

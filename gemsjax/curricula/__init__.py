@@ -76,6 +76,7 @@ def _psro(config, tools):
         config.scenarios,
         b.psro_match_times,
         b.psro_solver_iters,
+        b.psro_eval_chunk,
     )
 
 

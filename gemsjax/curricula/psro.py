@@ -9,19 +9,36 @@ the Nash mixture of the meta-game over the opponent library.
   the role gene (so each side equally often for an even ``match_times``); the
   entry is the mean ego outcome (win - loss). Its row and column are overwritten
   (with a full ring the slot's old checkpoint is gone). Both sides play their
-  actor's mean action (deterministic, as the round-robin evaluation does). All
-  ``capacity * match_times`` games are one :func:`gemsjax.evaluation.play` call;
-  the opponent of game ``(j, k)`` is slot ``j``'s actor, applied with a vmap over
-  the stacked library (no per-game copy of the parameters). Games against empty
-  slots and against itself are played (static shapes) but not used.
+  actor's mean action (deterministic, as the round-robin evaluation does).
+- **Evaluation cost grows with the filled library, not the capacity.** The library
+  fills slots ``0 .. size - 1`` in order, so the games are played in chunks of
+  ``eval_chunk`` consecutive slots (``eval_chunk * match_times`` games, one
+  :func:`gemsjax.evaluation.play` call each) in a ``lax.while_loop`` that stops
+  after the chunk holding the last filled slot: ``ceil(size / eval_chunk)`` calls.
+  (Vmapped over seeds, the loop runs until every seed is done; finished seeds'
+  rows are left as they are.) With ``capacity`` not a multiple of the chunk, the
+  last chunk is shifted back to end at the last slot (its first slots are played
+  twice; the later result is kept). Within a chunk the opponent of game
+  ``(j, k)`` is slot ``j``'s actor, applied with a vmap over the chunk's stacked
+  parameters (no per-game copy). Games against empty slots of the last chunk and
+  against itself are played (static shapes) but not used. The ``psi`` of game
+  ``(j, k)`` is the same for any chunk size (drawn for the whole capacity, then
+  sliced); chunk 0 plays with the evaluation key itself, chunk ``c > 0`` with
+  ``fold_in(key, c)``. That matters only for games whose reset or step draws from
+  its key (SimpleAdversary's goal landmark): there a chunk past the first draws
+  differently from one call over all slots (same distribution); chunk 0, and so
+  a library within one chunk, gives exactly the games of one all-slot call (JAX's
+  default partitionable threefry: ``split(key, n)[i]`` does not depend on ``n``).
 - **Meta-solver**: regret matching+ on the masked matrix (``psro_solver_iters``
   iterations in ``lax.scan``), returning the linearly weighted average strategy.
   By symmetry of the game both players' iterates coincide, so one population's
   regrets suffice. Unfilled slots have probability 0.
 - **Curriculum**: opponents drawn from the mixture, ``psi`` uniform (GenOpt never).
-- **Extra steps**: each evaluation game used (the filled slots other than the
-  newest itself) counts as ``env.spec.max_steps`` steps, what ``play`` runs per game
-  (an upper bound of the game's real length). Cumulative, int32.
+- **Extra steps**: each evaluation game used (``match_times`` per filled slot other
+  than the newest itself) counts as ``env.spec.max_steps`` steps, what ``play``
+  runs per game (an upper bound of the game's real length); the padding games of
+  a chunk (empty slots, itself, the overlap of a shifted last chunk) are not
+  counted. Cumulative, int32.
 """
 
 from __future__ import annotations
@@ -85,6 +102,8 @@ class PSRO(Curriculum):
     num_scenarios: int
     match_times: int
     solver_iters: int
+    eval_chunk: int = 16
+    """Library slots per evaluation call (``eval_chunk * match_times`` games)."""
 
     def match_psi(self, key, capacity: int) -> jax.Array:
         """``[capacity * match_times, psi_dim]`` random ``psi``, game ``j * K + k``
@@ -98,19 +117,40 @@ class PSRO(Curriculum):
 
     def payoff_row(self, key, library, slot):
         """Mean outcome ``[capacity]`` of the checkpoint in ``slot`` against every
-        slot (one ``evaluation.play`` call)."""
+        filled slot, chunk by chunk (module docstring); entries of slots past the
+        last filled chunk are 0."""
         cap, k = library.capacity, self.match_times
+        chunk = min(self.eval_chunk, cap)
         k_psi, k_play = jax.random.split(key)
-        psi = self.match_psi(k_psi, cap)
+        psi = self.match_psi(k_psi, cap).reshape(cap, k, -1)
         ego = evaluation.actor_policy(self.actor, jax.tree.map(lambda b: b[slot], library.params))
-        per_slot = evaluation.batched_actor_policy(self.actor, library.params)
 
-        def opponent(obs, key):  # obs [C*K, ..., D]: game j*K+k meets slot j
-            act = per_slot(obs.reshape((cap, k) + obs.shape[1:]), key)
-            return act.reshape(obs.shape[:-1] + act.shape[-1:])
+        def play_chunk(c, row):
+            start = jnp.minimum(c * chunk, cap - chunk)  # the last chunk: shifted back
 
-        result = evaluation.play(self.env, ego, opponent, psi, k_play)
-        return result.outcome.reshape(cap, k).mean(-1)
+            def take(x):  # slots start .. start + chunk - 1
+                return jax.lax.dynamic_slice_in_dim(x, start, chunk)
+
+            per_slot = evaluation.batched_actor_policy(
+                self.actor, jax.tree.map(take, library.params)
+            )
+
+            def opponent(obs, key):  # obs [chunk*K, ..., D]: game j*K+k meets slot start+j
+                act = per_slot(obs.reshape((chunk, k) + obs.shape[1:]), key)
+                return act.reshape(obs.shape[:-1] + act.shape[-1:])
+
+            games = take(psi).reshape(chunk * k, -1)
+            k_c = jax.lax.select(c == 0, k_play, jax.random.fold_in(k_play, c))
+            result = evaluation.play(self.env, ego, opponent, games, k_c)
+            out = result.outcome.reshape(chunk, k).mean(-1)
+            return c + 1, jax.lax.dynamic_update_slice_in_dim(row, out, start, 0)
+
+        _, row = jax.lax.while_loop(
+            lambda carry: carry[0] * chunk < library.size,
+            lambda carry: play_chunk(*carry),
+            (jnp.zeros((), jnp.int32), jnp.zeros((cap,), jnp.float32)),
+        )
+        return row
 
     def _draw(self, key, mixture, library):
         k_sc, k_opp = jax.random.split(key)
