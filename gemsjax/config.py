@@ -95,9 +95,11 @@ class TrainConfig:
     """A training run: the game, the curriculum method, the budget and the learner."""
 
     env: str = "pong"
-    """Game: one of envs_jax.registered()."""
+    """Game: pong, volley or simple_adversary (envs_jax.registered())."""
     algo: str = "gems"
-    """Curriculum method."""
+    """Curriculum: gems; the paper's baselines fsp, psro, gc_fsp, spdl_fsp, maestro;
+    GEMS's ablations gems_noregret, gems_nogenetic, gems_nocrossover, gems_nogenopt,
+    gems_novic, gems_noop (paper 5.3); selfplay (plain self-play, a reference)."""
     steps: int = 1_000_000
     """Budget of trained env steps per seed (paper: 7e6; 3.5e6 SimpleAdversary)."""
     seed: int = 0
