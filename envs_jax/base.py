@@ -69,6 +69,9 @@ class EnvSpec:
     """Most agents on one side (padding size for per-side batches)."""
     role_gene: int = -1
     """Index of the gene that says which side the ego plays."""
+    agent_sides: tuple[int, ...] = (0, 1)
+    """Side of each agent: the ego controls the agents whose side equals the value
+    of the role gene."""
 
     @property
     def psi_dim(self) -> int:
@@ -121,9 +124,12 @@ class Env(abc.ABC):
     def step(self, key: jax.Array, state: Any, action: jax.Array):
         """Advance one agent step: ``(state, obs, reward, done, info)``."""
 
-    @abc.abstractmethod
     def ego_mask(self, psi: jax.Array) -> jax.Array:
-        """bool ``[num_agents]``: the agents the ego controls in scenario ``psi``."""
+        """bool ``[..., num_agents]``: the agents the ego controls in scenario ``psi``
+        (those on the side the role gene names; ``spec.agent_sides``)."""
+        spec = self.spec
+        side = spec.clip_psi(psi)[..., spec.role_gene]
+        return jnp.asarray(spec.agent_sides, jnp.float32) == side[..., None]
 
     # -- helpers shared by all games -----------------------------------------
     def check_psi(self, psi) -> jax.Array:

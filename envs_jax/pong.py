@@ -89,10 +89,6 @@ class Pong(Env):
             role_gene=3,
         )
 
-    def ego_mask(self, psi):
-        right = self.spec.clip_psi(psi)[..., 3] > 0.5
-        return jnp.stack([~right, right], axis=-1)
-
     def reset(self, key, psi):
         del key  # psi decides the start completely (paper B.1: four RNG calls)
         psi = self.spec.clip_psi(psi)

@@ -130,11 +130,8 @@ class SimpleAdversary(Env):
             genes=tuple(Gene(n, -1.0, 1.0) for n in pos) + (Gene("ego_role", 0.0, 1.0, True),),
             team_size=2,
             role_gene=10,
+            agent_sides=(1, 0, 0),
         )
-
-    def ego_mask(self, psi):
-        adv = self.spec.clip_psi(psi)[..., 10] > 0.5
-        return jnp.stack([adv, ~adv, ~adv], axis=-1)
 
     def reset(self, key, psi):
         psi = self.spec.clip_psi(psi)

@@ -123,10 +123,6 @@ class Volley(Env):
             role_gene=2,
         )
 
-    def ego_mask(self, psi):
-        right = self.spec.clip_psi(psi)[..., 2] > 0.5
-        return jnp.stack([~right, right], axis=-1)
-
     def reset(self, key, psi):
         del key  # psi decides the start completely
         psi = self.spec.clip_psi(jnp.asarray(psi, jnp.float32))

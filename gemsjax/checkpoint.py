@@ -47,8 +47,8 @@ def atomic_write(path: Path, data: bytes) -> None:
             os.fsync(fd)
         finally:
             os.close(fd)
-    except OSError:
-        pass
+    except OSError:  # some filesystems cannot fsync a directory; the rename stands
+        return
 
 
 def _pack(kind: str, config: TrainConfig, payload: Any) -> bytes:
