@@ -410,12 +410,6 @@ def test_spdl_moves_toward_target_only_past_offset_with_positive_values(spdl):
     assert float(new.alpha) == 0.0  # noisy values of negative mean
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="spdl.teacher_step: values flat up to float32 rounding (mean V not exact) "
-    "leave V - mean V ~ 1e-8, which the 1e-8 floor of the MAD scale and Adam's scale "
-    "invariance turn into a full trust-region step in a random direction",
-)
 def test_spdl_flat_values_with_rounding_do_not_move(spdl):
     old, new = _spdl_step(spdl, 0, 0.7)
     assert float(kl(old.dist, new.dist)) < 1e-6

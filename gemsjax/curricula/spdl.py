@@ -199,7 +199,12 @@ class SPDL(Curriculum):
     def teacher_step(self, old: ContextDist, z, bits, values, alpha) -> ContextDist:
         """One SPDL update of ``old`` (module docstring)."""
         values = jnp.where(jnp.isfinite(values), values, 0.0).astype(jnp.float32)
-        scale = jnp.mean(jnp.abs(values - jnp.mean(values))) + 1e-8
+        spread = jnp.mean(jnp.abs(values - jnp.mean(values)))
+        # Values equal up to float32 rounding carry no preference: zero the value term
+        # (else the rounding noise, scaled up below, steers a full trust-region step).
+        flat = spread <= 1e-6 * (1.0 + jnp.abs(jnp.mean(values)))
+        values = jnp.where(flat, 0.0, values)
+        scale = jnp.where(flat, 1.0, spread + 1e-8)
 
         def loss(dist):
             return -self.objective(dist, old, z, bits, values, alpha) / scale
