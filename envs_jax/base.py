@@ -131,6 +131,23 @@ class Env(abc.ABC):
         side = spec.clip_psi(psi)[..., spec.role_gene]
         return jnp.asarray(spec.agent_sides, jnp.float32) == side[..., None]
 
+    def step_autoreset(self, key: jax.Array, state: Any, action: jax.Array, psi: jax.Array):
+        """One step that restarts a finished episode from ``psi`` (what
+        :class:`envs_jax.AutoReset` calls). Returns ``(state, obs, reward, done, info,
+        terminal_obs)``, where ``obs`` is the new episode's first observation when
+        ``done``.
+
+        The default runs ``step`` and ``reset`` and selects with ``where``, which is
+        cheap for the pure-JAX games. Games whose reset is costly or lives outside
+        JAX (JSBSim through a host callback) override it to reset only the slots
+        that finished, inside the same step.
+        """
+        k_step, k_reset = jax.random.split(key)
+        state, obs, reward, done, info = self.step(k_step, state, action)
+        fresh_state, fresh_obs = self.reset(k_reset, psi)
+        state = jax.tree.map(lambda f, s: jnp.where(done, f, s), fresh_state, state)
+        return state, jnp.where(done, fresh_obs, obs), reward, done, info, obs
+
     # -- helpers shared by all games -----------------------------------------
     def check_psi(self, psi) -> jax.Array:
         """Host-boundary check of ``psi``'s shape and dtype, then clip (jit-safe)."""

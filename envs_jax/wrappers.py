@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 from flax import struct
 
 from envs_jax.base import Env, EnvSpec
@@ -44,11 +43,9 @@ class AutoReset:
         return AutoResetState(state, psi), obs
 
     def step(self, key, state: AutoResetState, action):
-        k_step, k_reset = jax.random.split(key)
-        env_state, obs, reward, done, info = self.env.step(k_step, state.env_state, action)
-        fresh_state, fresh_obs = self.env.reset(k_reset, state.psi)
-        env_state = jax.tree.map(lambda f, s: jnp.where(done, f, s), fresh_state, env_state)
+        env_state, obs, reward, done, info, terminal_obs = self.env.step_autoreset(
+            key, state.env_state, action, state.psi
+        )
         info = dict(info)
-        info["terminal_obs"] = obs
-        obs = jnp.where(done, fresh_obs, obs)
+        info["terminal_obs"] = terminal_obs
         return AutoResetState(env_state, state.psi), obs, reward, done, info
