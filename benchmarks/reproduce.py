@@ -136,7 +136,11 @@ def report(args, rr, train_seconds: dict[str, float]) -> str:
                 f"| {LABELS.get(m, m)} | {rr.pair['win'][gi, j]:.0f} | "
                 f"{rr.pair['loss'][gi, j]:.0f} |"
             )
-    lines += ["", "Full tables: `roundrobin.md`; heat map `heatmap.png`; curves `curves.png`."]
+    lines += [
+        "",
+        "Full tables: `roundrobin.md`; heat map `heatmap.png`; curves `curves.png`;"
+        " interim round robins (paper Figure 6) `interim.md`, `interim.png`.",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -175,6 +179,10 @@ def main(argv=None):
         [(m, out / m) for m in methods], games=args.games, include_scripted=True, log=log
     )
     roundrobin.write_results(rr, out)
+    # Interim round robins at every snapshot mark (paper 4.3, Figure 6).
+    rrs = roundrobin.interim_round_robins(rr.runs, games=args.games, log=log)
+    final_mark = min(r.config.num_epochs * r.config.steps_per_epoch for r in rr.runs)
+    roundrobin.write_interim(roundrobin.interim_rows(rrs, rr, final_mark), args.env, out)
     text = report(args, rr, seconds)
     (out / "report.md").write_text(text)
     print(text)

@@ -52,15 +52,27 @@ def make_actor(cfg) -> Actor:
     return Actor(envs_jax.make(cfg.env).spec.act_dim, p.hidden, p.activation, p.init_log_std)
 
 
+def _stack_template(cfg):
+    spec = envs_jax.make(cfg.env).spec
+    one = make_actor(cfg).init(jax.random.PRNGKey(0), jnp.zeros((1, spec.obs_dim)))
+    return jax.tree.map(lambda x: jnp.zeros((cfg.num_seeds,) + x.shape, x.dtype), one)
+
+
+def load_snapshot_stack(run_dir, mark: int, cfg=None):
+    """Every seed's actor at the interim mark ``mark`` (``snapshots/``), stacked on
+    a leading seed axis. Returns ``(params, env_steps)``."""
+    run_dir = Path(run_dir)
+    cfg = cfg or resolve(ckpt.load_config(run_dir))
+    return ckpt.load_snapshot(run_dir, cfg, mark, _stack_template(cfg))
+
+
 def load_actor_stack(run_dir, cfg=None):
     """Every seed's final actor parameters of a run, stacked on a leading seed axis:
     from ``agent.msgpack``, or, for a run that has not finished, the ego of its last
     checkpoint. Returns ``(params, source)`` with source "agent" or "checkpoint"."""
     run_dir = Path(run_dir)
     cfg = cfg or resolve(ckpt.load_config(run_dir))
-    spec = envs_jax.make(cfg.env).spec
-    one = make_actor(cfg).init(jax.random.PRNGKey(0), jnp.zeros((1, spec.obs_dim)))
-    template = jax.tree.map(lambda x: jnp.zeros((cfg.num_seeds,) + x.shape, x.dtype), one)
+    template = _stack_template(cfg)
     if (run_dir / ckpt.AGENT).is_file():
         return ckpt.load_agent_params(run_dir, cfg, template), "agent"
     if (run_dir / ckpt.CHECKPOINT).is_file():

@@ -3,7 +3,9 @@
 A run folder holds ``config.json`` (the resolved configuration), ``metrics.jsonl``
 (one line per seed per epoch), ``checkpoint.msgpack`` (everything needed to resume
 exactly: parameters, optimizer state, library, curriculum, keys, counters) and,
-at the end, ``agent.msgpack`` (the final actor parameters of every seed).
+at the end, ``agent.msgpack`` (the final actor parameters of every seed). Runs
+with ``snapshot_every`` also keep ``snapshots/step_<N>.msgpack``: every seed's
+actor when the run passed ``N`` env steps per seed (interim evaluation).
 
 Files are written to a temporary name in the same folder, flushed and fsync-ed,
 then renamed over the old one (``os.replace`` is atomic on POSIX), so a run killed
@@ -27,6 +29,7 @@ CONFIG = "config.json"
 CHECKPOINT = "checkpoint.msgpack"
 AGENT = "agent.msgpack"
 METRICS = "metrics.jsonl"
+SNAPSHOTS = "snapshots"
 
 
 class RunError(ValueError):
@@ -116,3 +119,41 @@ def load_config(run_dir: Path) -> TrainConfig:
         return TrainConfig.from_dict(json.loads(path.read_text()))
     except (json.JSONDecodeError, TypeError, ValueError) as e:
         raise RunError(f"{path}: corrupt or foreign run configuration ({e})") from None
+
+
+def snapshot_path(run_dir: Path, mark: int) -> Path:
+    return Path(run_dir) / SNAPSHOTS / f"step_{int(mark):010d}.msgpack"
+
+
+def save_snapshot(
+    run_dir: Path, config: TrainConfig, mark: int, env_steps: int, actor_params: Any
+) -> Path:
+    """Every seed's actor at the interim mark ``mark`` (reached at ``env_steps``)."""
+    path = snapshot_path(run_dir, mark)
+    path.parent.mkdir(exist_ok=True)
+    payload = {"params": actor_params, "env_steps": int(env_steps)}
+    atomic_write(path, _pack("snapshot", config, payload))
+    return path
+
+
+def list_snapshots(run_dir: Path) -> list[int]:
+    """The interim marks (env steps per seed) a run has snapshots for, sorted."""
+    folder = Path(run_dir) / SNAPSHOTS
+    marks = []
+    for p in folder.glob("step_*.msgpack") if folder.is_dir() else ():
+        try:
+            marks.append(int(p.stem.split("_", 1)[1]))
+        except ValueError:
+            continue  # not ours
+    return sorted(marks)
+
+
+def load_snapshot(run_dir: Path, config: TrainConfig, mark: int, template: Any):
+    """``(actor_params, env_steps)`` of the snapshot at ``mark``."""
+    out = _unpack(
+        snapshot_path(run_dir, mark),
+        "snapshot",
+        {"params": template, "env_steps": 0},
+        config,
+    )
+    return out["params"], int(out["env_steps"])

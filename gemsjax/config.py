@@ -124,6 +124,13 @@ class TrainConfig:
     """Probability that a child is crossed with a random scenario (Table 9)."""
     genopt_rows: int = 16
     """L_max: rows of a GenOpt action table."""
+    genopt_grad_steps: int = 0
+    """GEMS: Adam steps on every GenOpt action table of the new curriculum each
+    epoch, after the genetic step, descending the ego's smooth surrogate return on
+    the scenario's own psi (gemsjax.differentiable.refine_genopt; pure-JAX games
+    only; their rollouts count in extra_steps). 0: off, the paper's method."""
+    genopt_grad_lr: float = 0.05
+    """GEMS: Adam step size of --genopt-grad-steps (GenOpt actions lie in [-1, 1])."""
     library_capacity: int = 256
     """Checkpoints kept in the opponent library (a ring: the oldest is replaced)."""
     devices: int | None = None
@@ -134,6 +141,11 @@ class TrainConfig:
     on each; see docs/performance.md)."""
     epochs_per_chunk: int = 5
     """Epochs per compiled call (between progress lines and checkpoints)."""
+    snapshot_every: int | None = None
+    """Save every seed's ego actor into snapshots/ each time this many env steps
+    per seed have passed (at the end of the chunk that crosses the mark), for the
+    interim round robins of paper 4.3; None: the game's (5e5; 2.5e5
+    SimpleAdversary); 0: none."""
     log_every_chunks: int = 1
     """Print a progress line every this many chunks."""
     quiet: bool = False
@@ -172,14 +184,29 @@ class TrainConfig:
         return TrainConfig(**d, ppo=PPOConfig(**ppo), baselines=BaselineConfig(**baselines))
 
 
-_SMALL_GAME = dict(scenarios=200, hidden=(256, 256), activation="relu", match_times=30, penalty=1.0)
-_BIG_GAME = dict(scenarios=300, hidden=(256, 256), activation="relu", match_times=10, penalty=0.1)
+# Interim evaluation interval (paper 4.3): every 5e5 env steps, 2.5e5 for SimpleAdversary.
+_SMALL_GAME = dict(
+    scenarios=200,
+    hidden=(256, 256),
+    activation="relu",
+    match_times=30,
+    penalty=1.0,
+    snapshot_every=500_000,
+)
+_BIG_GAME = dict(
+    scenarios=300,
+    hidden=(256, 256),
+    activation="relu",
+    match_times=10,
+    penalty=0.1,
+    snapshot_every=500_000,
+)
 GAME_DEFAULTS: dict[str, dict[str, Any]] = {
     # Paper Table 9 (curriculum size, PSRO match times, SPDL penalty proportion),
     # C.2 (network shapes); rollout lengths are ours.
     "pong": dict(_SMALL_GAME, rollout_len=50),
     "volley": dict(_SMALL_GAME, rollout_len=50),
-    "simple_adversary": dict(_SMALL_GAME, rollout_len=25),
+    "simple_adversary": dict(_SMALL_GAME, rollout_len=25, snapshot_every=250_000),
     "ant_sumo": dict(_BIG_GAME, rollout_len=100, hidden=(128, 128), activation="tanh"),
     "acm": dict(_BIG_GAME, rollout_len=100),
 }
@@ -220,6 +247,9 @@ def resolve(config: TrainConfig) -> TrainConfig:
         baselines=baselines,
         rollout_len=rollout_len,
         rollouts_per_epoch=config.rollouts_per_epoch or math.ceil(spec.max_steps / rollout_len),
+        snapshot_every=(
+            config.snapshot_every if config.snapshot_every is not None else game["snapshot_every"]
+        ),
         ppo=ppo,
     )
     _check(cfg, spec)
@@ -245,8 +275,10 @@ def _check(c: TrainConfig, spec) -> None:
     )
     need(0.0 <= c.mutation_rate <= 1.0, f"--mutation-rate must be in [0, 1], got {c.mutation_rate}")
     need(c.genopt_rows >= 1, f"--genopt-rows must be >= 1, got {c.genopt_rows}")
+    _check_genopt_grad(c, need)
     need(c.library_capacity >= 1, f"--library-capacity must be >= 1, got {c.library_capacity}")
     need(c.epochs_per_chunk >= 1, "--epochs-per-chunk must be >= 1")
+    need(c.snapshot_every >= 0, f"--snapshot-every must be >= 0, got {c.snapshot_every}")
     need(c.devices is None or c.devices >= 1, f"--devices must be >= 1, got {c.devices}")
     need(c.log_every_chunks >= 1, "--log-every-chunks must be >= 1")
     b = c.baselines
@@ -282,3 +314,29 @@ def _check(c: TrainConfig, spec) -> None:
         p.activation in ("relu", "tanh"),
         f"--ppo.activation must be relu or tanh, got {p.activation!r}",
     )
+
+
+GENOPT_GRAD_ALGOS = ("gems", "gems_noregret", "gems_novic", "gems_nocrossover")
+"""Methods whose curriculum plays evolved GenOpt tables (--genopt-grad-steps)."""
+
+
+def _check_genopt_grad(c: TrainConfig, need) -> None:
+    from gemsjax.differentiable import differentiable_games
+
+    steps = c.genopt_grad_steps
+    need(
+        not isinstance(steps, bool) and isinstance(steps, int) and steps >= 0,
+        f"--genopt-grad-steps must be an integer >= 0, got {steps!r}",
+    )
+    need(c.genopt_grad_lr > 0, f"--genopt-grad-lr must be > 0, got {c.genopt_grad_lr}")
+    if steps:
+        need(
+            c.algo in GENOPT_GRAD_ALGOS,
+            f"--genopt-grad-steps refines GEMS's GenOpt tables; --algo {c.algo} plays none "
+            f"(use one of {', '.join(GENOPT_GRAD_ALGOS)})",
+        )
+        need(
+            c.env in differentiable_games(),
+            f"--genopt-grad-steps needs a differentiable pure-JAX game "
+            f"({', '.join(differentiable_games())}), got {c.env}",
+        )

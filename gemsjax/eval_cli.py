@@ -88,6 +88,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="most games in one compiled call; lower it if the accelerator runs out of "
         "memory (default: 65536)",
     )
+    p.add_argument(
+        "--interim",
+        action="store_true",
+        help="also play a round robin at every interim mark all runs have a snapshot of "
+        "(--snapshot-every; paper 4.3) and write interim.csv/.md/.png (Figure 6)",
+    )
     p.add_argument("--quiet", action="store_true", help="print only the table and the files")
     return p
 
@@ -137,6 +143,19 @@ def main(argv: list[str] | None = None) -> int:
             args.out or Path("runs") / f"roundrobin-{rr.env}-{time.strftime('%Y%m%d-%H%M%S')}"
         )
         paths = rrmod.write_results(rr, out)
+        if args.interim:
+            rrs = rrmod.interim_round_robins(
+                runs,
+                games=args.games,
+                seed=args.seed,
+                include_scripted=args.include_scripted,
+                log=log,
+            )
+            if not rrs:
+                print("warning: the runs share no interim snapshot", file=sys.stderr)
+            final_mark = min(r.config.num_epochs * r.config.steps_per_epoch for r in runs)
+            rows = rrmod.interim_rows(rrs, rr, final_mark)
+            paths += rrmod.write_interim(rows, rr.env, out)
     except (RunError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -45,7 +45,7 @@ import numpy as np
 import envs_jax
 from gemsjax import checkpoint as ckpt
 from gemsjax import evaluation
-from gemsjax.agent import load_actor_stack
+from gemsjax.agent import load_actor_stack, load_snapshot_stack
 from gemsjax.config import TrainConfig, resolve
 from gemsjax.networks import Actor
 
@@ -779,6 +779,115 @@ def plot_curves(runs: Sequence[Run], path: str | Path) -> Path | None:
     fig.suptitle(f"{runs[0].env}: training (line: mean over seeds; band: seed range)")
     fig.savefig(path, dpi=120)
     return Path(path)
+
+
+# -- interim evaluation (paper 4.3, Figure 6) --------------------------------------
+
+
+def common_marks(runs: Sequence[Run]) -> list[int]:
+    """The interim marks (env steps per seed) every run has a snapshot for."""
+    sets = [set(ckpt.list_snapshots(r.path)) for r in runs]
+    return sorted(set.intersection(*sets)) if sets else []
+
+
+def interim_round_robins(
+    runs: Sequence[Run | str | Path | tuple[str | None, str | Path]],
+    *,
+    games: int = 200,
+    seed: int = 0,
+    include_scripted: bool = True,
+    marks: Sequence[int] | None = None,
+    log: Callable[[str], None] | None = None,
+) -> dict[int, RoundRobin]:
+    """A round robin at each interim mark that every run has a snapshot of
+    (``snapshot_every``): the agents are the runs' actors saved at that step, so
+    the methods meet as they were at equal training budgets, the paper's interim
+    evaluation (4.3). Same games as the final round robin; one compilation."""
+    runs = [r for r in runs] if all(isinstance(r, Run) for r in runs) else load_runs(runs)
+    marks = list(marks) if marks is not None else common_marks(runs)
+    out = {}
+    for mark in marks:
+        at_mark = []
+        for r in runs:
+            params, steps = load_snapshot_stack(r.path, mark, r.config)
+            params = jax.tree.map(jnp.asarray, params)
+            at_mark.append(dataclasses.replace(r, params=params, source=f"snapshot@{steps}"))
+        out[mark] = round_robin(at_mark, games=games, seed=seed, include_scripted=include_scripted)
+        if log:
+            wins = ", ".join(
+                f"{m} {out[mark].overall[m]['vs_others']['win']:.0f}%" for m in out[mark].trained
+            )
+            log(f"interim round robin at {mark:,} steps: win vs others {wins}")
+    return out
+
+
+def interim_rows(rrs: dict[int, RoundRobin], final: RoundRobin | None = None, final_mark=None):
+    """Rows ``[step, method, win, win_std, tie, loss, return]`` (vs the other
+    methods, mean and spread over seeds) of each interim round robin, and of the
+    final one at ``final_mark`` when given."""
+    items = sorted(rrs.items())
+    if final is not None and final_mark is not None and final_mark not in rrs:
+        items.append((final_mark, final))
+    rows = []
+    for mark, rr in items:
+        for m in rr.methods:
+            o = rr.overall[m]["vs_others"]
+            rows.append([mark, m, o["win"], o["win_std"], o["tie"], o["loss"], o["return"]])
+    return rows
+
+
+INTERIM_HEADER = ["env_steps", "method", "win", "win_std", "tie", "loss", "return"]
+
+
+def plot_interim(rows, env: str, path: str | Path) -> Path | None:
+    """Win % against the other methods at each interim mark, a line per method
+    and a band of one standard deviation over its seeds (the paper's Figure 6)."""
+    if not rows:
+        return None
+    fig = _figure(figsize=(7, 4.5), layout="constrained")
+    ax = fig.subplots()
+    for m in dict.fromkeys(r[1] for r in rows):
+        pts = sorted((r[0], r[2], r[3]) for r in rows if r[1] == m)
+        x = np.array([p[0] for p in pts], np.float64)
+        y = np.array([p[1] for p in pts])
+        sd = np.nan_to_num(np.array([p[2] for p in pts]))
+        style = "--" if m in REFERENCES else "-"
+        (line,) = ax.plot(x, y, style, marker="o", ms=3, label=m)
+        ax.fill_between(x, y - sd, y + sd, color=line.get_color(), alpha=0.15)
+    ax.set_xlabel("env steps per seed")
+    ax.set_ylabel("win % vs the other methods")
+    ax.set_title(f"{env}: interim round robins (band: ±1 sd over seeds)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=120)
+    return Path(path)
+
+
+def write_interim(rows, env: str, out: str | Path) -> list[Path]:
+    """``interim.csv``, ``interim.md`` and ``interim.png`` into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [_write_csv(out / "interim.csv", INTERIM_HEADER, rows)]
+    methods = list(dict.fromkeys(r[1] for r in rows))
+    marks = sorted({r[0] for r in rows})
+    table = {(r[0], r[1]): r for r in rows}
+    body = []
+    for mark in marks:
+        cells = [f"{mark:,}"]
+        for m in methods:
+            r = table.get((mark, m))
+            cells.append("–" if r is None else f"{r[2]:.0f}±{_pct(r[3])}")
+        body.append(cells)
+    md = out / "interim.md"
+    md.write_text(
+        f"# {env}: interim round robins\n\nWin % against the other methods (± sd over "
+        "seeds) at each interim mark.\n\n" + _md(["env steps"] + methods, body) + "\n"
+    )
+    paths.append(md)
+    png = plot_interim(rows, env, out / "interim.png")
+    if png is not None:
+        paths.append(png)
+    return paths
 
 
 def write_results(rr: RoundRobin, out: str | Path) -> list[Path]:

@@ -114,10 +114,17 @@ def train(config: TrainConfig, log=print) -> Path:
                 f"The last good checkpoint (epoch {done_epochs}) is kept in {run_dir}"
             )
         rate = chunk_steps / dt
+        steps_before = done_epochs * cfg.steps_per_epoch
         done_epochs += n
         host_states = parallel.to_host(states)
         if not writer:
             continue
+        if cfg.snapshot_every:
+            # The last interim mark this chunk crossed (paper 4.3's evaluation points).
+            steps_after = done_epochs * cfg.steps_per_epoch
+            mark = steps_after // cfg.snapshot_every * cfg.snapshot_every
+            if mark > steps_before // cfg.snapshot_every * cfg.snapshot_every:
+                ckpt.save_snapshot(run_dir, cfg, mark, steps_after, host_states.params["actor"])
         with open(metrics_path, "a") as f:
             for e in range(n):
                 for s_i, seed in enumerate(seeds):

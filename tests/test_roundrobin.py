@@ -26,6 +26,8 @@ TINY = dict(
     num_seeds=2,
     quiet=True,
     library_capacity=8,
+    epochs_per_chunk=1,
+    snapshot_every=8 * 300,  # one epoch: interim snapshots after epochs 1 and 2
     ppo=PPOConfig(hidden=(16, 16), num_minibatches=2, update_epochs=1),
 )
 
@@ -189,15 +191,49 @@ def test_labels(runs):
 def test_cli_writes_tables_and_plots(runs, tmp_path, capsys):
     out = tmp_path / "eval"
     argv = ["eval", *map(str, runs), "--games", "4", "--include-scripted", "--out", str(out)]
+    argv.append("--interim")
     assert train_cli.main(argv) == 0
     printed = capsys.readouterr().out
     assert "| Method | pong W:T:L vs others" in printed and str(out) in printed
     for name in ("roundrobin.md", "table1.csv", "table3.csv", "table5.csv", "pairs.csv"):
         assert (out / name).stat().st_size > 0
-    for name in ("heatmap.png", "curves.png"):
+    for name in ("heatmap.png", "curves.png", "interim.png"):
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
     rows = (out / "table1.csv").read_text().splitlines()
     assert rows[0].startswith("Method,") and len(rows) == 1 + 5
+
+
+def test_interim_snapshots_and_round_robins(runs, rr, tmp_path):
+    from gemsjax.agent import load_actor_stack, load_snapshot_stack
+
+    for path in runs:
+        assert rrmod.ckpt.list_snapshots(path) == [2400, 4800]
+        final, _ = load_actor_stack(path)
+        snap, steps = load_snapshot_stack(path, 4800)
+        assert steps == 4800
+        jax.tree.map(np.testing.assert_array_equal, snap, final)
+        first, _ = load_snapshot_stack(path, 2400)
+        diff = jax.tree.map(lambda a, b: float(np.abs(a - b).max()), first, final)
+        assert max(jax.tree.leaves(diff)) > 0  # a different policy one epoch earlier
+    rrs = rrmod.interim_round_robins(rr.runs, games=GAMES)
+    assert sorted(rrs) == [2400, 4800]
+    # The last snapshot is the final agent: the same games, the same results.
+    np.testing.assert_array_equal(rrs[4800].outcome, rr.outcome)
+    assert [a.name for a in rrs[2400].agents] == [a.name for a in rr.agents]
+    rows = rrmod.interim_rows(rrs, rr, 4800)
+    assert len(rows) == 2 * len(rr.methods)
+    by = {(r[0], r[1]): r for r in rows}
+    assert by[4800, "gems"][2] == pytest.approx(rr.overall["gems"]["vs_others"]["win"])
+    paths = rrmod.write_interim(rows, "pong", tmp_path)
+    assert {p.name for p in paths} == {"interim.csv", "interim.md", "interim.png"}
+    assert (tmp_path / "interim.png").read_bytes()[:4] == b"\x89PNG"
+    assert len((tmp_path / "interim.csv").read_text().splitlines()) == 1 + len(rows)
+    # A run without snapshots at a mark: no common mark, nothing played.
+    assert rrmod.common_marks(rr.runs) == [2400, 4800]
+    bare = tmp_path / "bare"
+    shutil.copytree(runs[0], bare)
+    shutil.rmtree(bare / "snapshots")
+    assert rrmod.common_marks(rrmod.load_runs([runs[1], f"x={bare}"])) == []
 
 
 def test_cli_errors(runs, tmp_path, capsys):
