@@ -23,6 +23,8 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
+
 from gemsjax import roundrobin
 from gemsjax.checkpoint import AGENT, CHECKPOINT
 from gemsjax.config import PPOConfig, TrainConfig
@@ -91,6 +93,7 @@ def train_method(args, algo: str, run_dir: Path, log) -> float:
         scenarios=args.scenarios,
         envs_per_scenario=args.envs_per_scenario,
         epochs_per_chunk=args.epochs_per_chunk,
+        **({"library_capacity": args.library_capacity} if args.library_capacity else {}),
         quiet=args.quiet,
         out=str(run_dir),
         resume=str(run_dir) if (run_dir / CHECKPOINT).is_file() else None,
@@ -159,7 +162,22 @@ def main(argv=None):
     ap.add_argument("--envs-per-scenario", type=int, default=1)
     ap.add_argument("--hidden", type=int, default=None, help="width of both hidden layers")
     ap.add_argument("--games", type=int, default=200)
-    ap.add_argument("--epochs-per-chunk", type=int, default=10)
+    ap.add_argument(
+        "--epochs-per-chunk",
+        type=int,
+        default=8,
+        help="epochs per compiled call; keep a chunk's steps under the interim interval so "
+        "that no interim mark is skipped",
+    )
+    ap.add_argument(
+        "--library-capacity", type=int, default=None, help="opponent library slots (256)"
+    )
+    ap.add_argument(
+        "--interim-games", type=int, default=None, help="games per pair at interim marks"
+    )
+    ap.add_argument(
+        "--interim-marks", type=int, default=None, help="at most this many interim marks, spread"
+    )
     ap.add_argument("--out", default=None, help="default: runs/reproduce-<env>")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -180,7 +198,13 @@ def main(argv=None):
     )
     roundrobin.write_results(rr, out)
     # Interim round robins at every snapshot mark (paper 4.3, Figure 6).
-    rrs = roundrobin.interim_round_robins(rr.runs, games=args.games, log=log)
+    marks = roundrobin.common_marks(rr.runs)
+    if args.interim_marks is not None and len(marks) > args.interim_marks:
+        pick = np.linspace(0, len(marks) - 1, args.interim_marks).round().astype(int)
+        marks = [marks[i] for i in sorted(set(pick))]
+    rrs = roundrobin.interim_round_robins(
+        rr.runs, games=args.interim_games or args.games, marks=marks, log=log
+    )
     final_mark = min(r.config.num_epochs * r.config.steps_per_epoch for r in rr.runs)
     roundrobin.write_interim(roundrobin.interim_rows(rrs, rr, final_mark), args.env, out)
     text = report(args, rr, seconds)

@@ -12,6 +12,8 @@ import json
 import math
 from typing import Any
 
+import jax
+
 import envs_jax
 
 
@@ -56,11 +58,13 @@ class BaselineConfig:
     """PSRO: games per payoff-matrix entry (Table 9: 30; 10 for ACM and Ant)."""
     psro_solver_iters: int = 2000
     """PSRO: iterations of the meta-solver (regret matching, average strategy)."""
-    psro_eval_chunk: int = 16
+    psro_eval_chunk: int | None = None
     """PSRO: library slots evaluated per call (chunk x match-times games at once); the
     calls stop after the last filled slot, so the evaluation cost grows with the
     filled library, in steps of this many slots. Larger: fewer, wider calls
-    (better use of a GPU); smaller: a finer step."""
+    (better use of a GPU); smaller: a finer step. None: 16 on CPU, where the games
+    are compute-bound, 64 on an accelerator, where one wide call costs about what a
+    narrow one does (docs/performance.md)."""
     gc_eval_size: int | None = None
     """GC: evaluation set size N_E (Table 9: 200; 300 for ACM and Ant)."""
     spdl_penalty: float | None = None
@@ -238,6 +242,7 @@ def resolve(config: TrainConfig) -> TrainConfig:
     baselines = dataclasses.replace(
         b,
         psro_match_times=b.psro_match_times or game["match_times"],
+        psro_eval_chunk=b.psro_eval_chunk or (16 if jax.default_backend() == "cpu" else 64),
         gc_eval_size=b.gc_eval_size or scenarios,
         spdl_penalty=b.spdl_penalty if b.spdl_penalty is not None else game["penalty"],
     )
