@@ -11,11 +11,13 @@ import envs_jax
 from envs_jax.base import EnvSpec
 
 PURE_JAX = [n for n in envs_jax.registered() if n in ("pong", "volley", "simple_adversary")]
+# Shorter episodes for games whose steps are costly (ACM: JSBSim, 20 steps of 0.2 s).
+FAST = {"acm": dict(max_time=4.0)}
 
 
 @pytest.fixture(scope="module", params=envs_jax.registered())
 def game(request):
-    env = envs_jax.make(request.param)
+    env = envs_jax.make(request.param, **FAST.get(request.param, {}))
     spec = env.spec
 
     def rollout(key, psi, n):

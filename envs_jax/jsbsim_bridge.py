@@ -1,0 +1,1032 @@
+"""Host side of the ACM game: pairs of JSBSim F-15s in worker processes, and the
+pool that the jitted env (:mod:`envs_jax.acm`) reaches through one host callback
+per vectorised step.
+
+This module needs only the standard library, numpy and jsbsim (never JAX): a
+worker is this file run as a script (``python jsbsim_bridge.py --worker FD``), so
+it imports neither the ``envs_jax`` package nor JAX, and starts in a fraction of a
+second.
+
+Pieces
+------
+:class:`Game`
+    The simulation core of one process: a dict ``slot -> _Slot`` (two
+    ``FGFDMExec`` instances, one per aircraft, plus the slot's episode number,
+    step count, scenario, last observation and a one-entry reply cache), the
+    scenario -> initial condition mapping, and the rules (observation, reward,
+    win/tie/loss), vectorised in numpy over the slots of a request. It runs in a
+    worker process, or in the main process when ``workers == 0``.
+:class:`Bridge`
+    The main-process pool: hands out slot ids to call sites, routes every request
+    to the workers (slot ``s`` lives in worker ``s % workers``; requests to all
+    workers go out before any reply is read, so they simulate in parallel), turns
+    a dead worker into crashed episodes, restarts it and says so on stderr.
+
+Determinism
+-----------
+Each slot's trajectory depends only on its scenario and actions, never on the
+worker it lives in or on what its two ``FGFDMExec`` simulated before:
+``FGFDMExec.run_ic`` alone does not reset everything (fuel burnt, actuator
+positions and rounding residues of the previous initial condition survive it), so
+a restart loads a version-2 initialisation file that sets position (ECEF),
+orientation (local Euler angles) and body velocity in one go, from no earlier
+state, and calls ``reset_to_initial_conditions(0)``, which re-initialises every
+model (tanks, FCS, integrators) before ``run_ic``. A reused instance then flies
+bit for bit like a freshly loaded one (tested against a plain JSBSim loop).
+
+Slot bookkeeping (why a step is never simulated twice)
+------------------------------------------------------
+A request names, for each env, ``(slot, episode, t)`` from the JAX state. The
+game advances a slot only when its own ``(episode, t)`` equal the request's. A
+request equal to the last one served for that slot (same ``episode, t``, action
+and mode) is answered from the cache without simulating (so a duplicated
+callback is harmless); a request for ``t == 0`` of an episode the slot is no
+longer at restarts it from the scenario carried in the request (a reset that XLA
+hoisted or replayed is harmless too); anything else is a stale state (a JAX
+program stepping an old copy of an env state) and raises ``RuntimeError``,
+since a host simulator cannot branch.
+"""
+
+from __future__ import annotations
+
+import atexit
+import math
+import os
+import pickle
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import traceback
+import weakref
+
+import numpy as np
+
+# -- simulation and rules (paper B.3, spec/ENVIRONMENTS.md "ACM air combat") ----
+MODEL = "f15"  # JSBSim's F-15, shipped with the jsbsim package (2 F100 engines)
+SIM_HZ = 60  # JSBSim rate (LAG and gym-jsbsim practice)
+STEPS_PER_ACTION = 12  # JSBSim steps per agent step: the agent acts every 0.2 s
+HARD_DECK_FT = 500.0  # below it an aircraft counts as crashed (paper B.3)
+NOSE_ANGLE_DEG = 5.0  # nose within 5 degrees of the line of sight ...
+NOSE_RANGE_FT = 2000.0  # ... within 2,000 ft wins (paper B.3)
+R_CRASH = -300.0  # own crash (paper B.3)
+R_NOSE = 150.0  # nose on target (paper B.3)
+R_OPP_CRASH = 100.0  # opponent crash (paper B.3)
+DIVERGED_SPEED_FPS = 1.0e5  # |velocity| beyond this is a diverged simulation
+
+# WGS84 in feet, JSBSim's default planet (FGInertial: semimajor 20925646.32546 ft,
+# semiminor 20855486.5951 ft).
+WGS84_A_FT = 20925646.32546
+WGS84_B_FT = 20855486.5951
+_E2 = 1.0 - (WGS84_B_FT / WGS84_A_FT) ** 2
+
+# Scenario genes: (name, low, high, unit), the physical range that psi's [-1, 1]
+# maps onto, linearly. Positions are from the arena centre (latitude 0, longitude
+# 0, sea level); the ego aircraft takes genes 0-6, its opponent 7-13; gene 14 says
+# which aircraft (0 or 1) the ego flies.
+AIRCRAFT_GENES = (
+    ("x", -10_000.0, 10_000.0, "ft north of the arena centre"),
+    ("y", -10_000.0, 10_000.0, "ft east of the arena centre"),
+    ("z", 5_000.0, 25_000.0, "ft altitude above sea level"),
+    ("heading", -180.0, 180.0, "deg true heading"),
+    ("pitch", -30.0, 30.0, "deg pitch angle"),
+    ("roll", -60.0, 60.0, "deg roll angle"),
+    ("speed", 500.0, 1_100.0, "ft/s true airspeed along the nose (alpha = beta = 0)"),
+)
+PSI_DIM = 2 * len(AIRCRAFT_GENES) + 1
+ROLE_GENE = PSI_DIM - 1
+
+# State read from each aircraft after every agent step (float64).
+RAW_PROPERTIES = (
+    "position/lat-geod-rad",
+    "position/long-gc-rad",
+    "position/h-sl-ft",
+    "attitude/phi-rad",
+    "attitude/theta-rad",
+    "attitude/psi-rad",
+    "velocities/v-north-fps",
+    "velocities/v-east-fps",
+    "velocities/v-down-fps",
+    "velocities/vt-fps",
+    "aero/alpha-rad",
+    "aero/beta-rad",
+    "velocities/p-rad_sec",
+    "velocities/q-rad_sec",
+    "velocities/r-rad_sec",
+)
+NRAW = len(RAW_PROPERTIES)
+(LAT, LON, ALT, PHI, THETA, PSI, VN, VE, VD, VT, ALPHA, BETA, P, Q, R) = range(NRAW)
+# Action -> JSBSim commands: elevator, aileron, rudder in [-1, 1] as they are,
+# throttle (action in [-1, 1] -> [0, 1]) to both engines.
+CONTROL_PROPERTIES = (
+    "fcs/elevator-cmd-norm",
+    "fcs/aileron-cmd-norm",
+    "fcs/rudder-cmd-norm",
+    "fcs/throttle-cmd-norm[0]",
+    "fcs/throttle-cmd-norm[1]",
+)
+
+OBS_NAMES = (
+    "altitude / 1e4 ft",
+    "climb rate / 1e3 ft/s",
+    "sin roll",
+    "cos roll",
+    "sin pitch",
+    "cos pitch",
+    "true airspeed / 1e3 ft/s",
+    "angle of attack (rad)",
+    "sideslip (rad)",
+    "roll rate p (rad/s)",
+    "pitch rate q (rad/s)",
+    "yaw rate r (rad/s)",
+    "opponent position, body x (forward) / 1e4 ft",
+    "opponent position, body y (right) / 1e4 ft",
+    "opponent position, body z (down) / 1e4 ft",
+    "range / 1e4 ft",
+    "opponent velocity - own, body x / 1e3 ft/s",
+    "opponent velocity - own, body y / 1e3 ft/s",
+    "opponent velocity - own, body z / 1e3 ft/s",
+    "own nose angle to the opponent / pi",
+    "opponent's nose angle to me / pi",
+    "opponent altitude / 1e4 ft",
+    "opponent true airspeed / 1e3 ft/s",
+    "opponent nose direction, body x",
+    "opponent nose direction, body y",
+    "opponent nose direction, body z",
+)
+OBS_DIM = len(OBS_NAMES)
+
+# winner codes of a step: no decision, side 0, side 1, both at once (a tie)
+NO_WINNER, TIE = -1, 2
+_OK, _STALE = 0, 1
+# what a step does with each env of a request
+_ADVANCE, _CACHED, _FROZEN, _FINISHED_AUTO, _STALE_KIND = range(5)
+
+
+# -- scenario -> initial conditions ------------------------------------------------
+def scenario_to_ic(psi) -> np.ndarray:
+    """``psi`` ``[..., 15]`` (genes in [-1, 1], role gene in {0, 1}) -> physical
+    initial conditions ``[..., 2, 7]`` per aircraft index: (x ft north, y ft east,
+    altitude ft, heading deg, pitch deg, roll deg, airspeed ft/s). The ego's genes
+    go to the aircraft the role gene names."""
+    psi = np.asarray(psi, np.float64)
+    g = np.clip(psi[..., : 2 * len(AIRCRAFT_GENES)], -1.0, 1.0)
+    g = g.reshape(psi.shape[:-1] + (2, len(AIRCRAFT_GENES)))
+    low = np.array([r[1] for r in AIRCRAFT_GENES])
+    high = np.array([r[2] for r in AIRCRAFT_GENES])
+    ic = low + 0.5 * (g + 1.0) * (high - low)  # [..., (ego, opp), 7]
+    ego_second = np.round(np.clip(psi[..., ROLE_GENE], 0.0, 1.0)) > 0.5
+    return np.where(ego_second[..., None, None], ic[..., ::-1, :], ic)
+
+
+def ecef(lat, lon, h):
+    """Geodetic latitude, longitude (rad), altitude (ft) -> WGS84 ECEF ``[..., 3]`` ft."""
+    s, c = np.sin(lat), np.cos(lat)
+    n = WGS84_A_FT / np.sqrt(1.0 - _E2 * s * s)
+    return np.stack(
+        [(n + h) * c * np.cos(lon), (n + h) * c * np.sin(lon), (n * (1.0 - _E2) + h) * s], -1
+    )
+
+
+def ic_file_text(ic) -> str:
+    """A JSBSim version-2 initialisation file for one aircraft's ``ic`` (7 values of
+    :func:`scenario_to_ic`). Every quantity is set absolutely (ECEF position, local
+    Euler angles, body velocity and rates), so the result does not depend on what
+    the instance held before."""
+    x, y, h, heading, pitch, roll, speed = (float(v) for v in ic)
+    lat = x / (WGS84_A_FT * (1.0 - _E2))  # meridian radius at latitude 0
+    lon = y / WGS84_A_FT  # normal radius at latitude 0
+    px, py, pz = (float(v) for v in ecef(lat, lon, h))
+    r = math.radians
+    return (
+        '<?xml version="1.0"?>\n<initialize name="acm" version="2.0">\n'
+        f' <position frame="ECEF"><x unit="FT">{px!r}</x><y unit="FT">{py!r}</y>'
+        f'<z unit="FT">{pz!r}</z></position>\n'
+        f' <orientation unit="RAD" frame="LOCAL"><roll>{r(roll)!r}</roll>'
+        f"<pitch>{r(pitch)!r}</pitch><yaw>{r(heading)!r}</yaw></orientation>\n"
+        f' <velocity unit="FT/SEC" frame="BODY"><x>{speed!r}</x><y>0.0</y><z>0.0</z>'
+        "</velocity>\n"
+        ' <attitude_rate unit="RAD/SEC" frame="BODY"><roll>0.0</roll><pitch>0.0</pitch>'
+        "<yaw>0.0</yaw></attitude_rate>\n</initialize>\n"
+    )
+
+
+def new_fdm(root: str | None = None):
+    """A loaded F-15 (debug output off)."""
+    import jsbsim
+
+    jsbsim.FGJSBBase().debug_lvl = 0  # no banner
+    fdm = jsbsim.FGFDMExec(root or jsbsim.get_default_root_dir())
+    fdm.set_debug_level(0)
+    if not fdm.load_model(MODEL):
+        raise RuntimeError(f"JSBSim could not load model {MODEL!r}")
+    return fdm
+
+
+def start_fdm(fdm, ic, ic_path: str, dt: float) -> None:
+    """Put ``fdm`` at initial condition ``ic`` (7 values), engines running, gear up:
+    the documented procedure a plain JSBSim loop reproduces exactly."""
+    with open(ic_path, "w") as f:
+        f.write(ic_file_text(ic))
+    fdm.set_dt(dt)
+    fdm.load_ic(ic_path, False)
+    fdm.reset_to_initial_conditions(0)  # every model re-initialised, then run_ic
+    fdm["propulsion/set-running"] = -1  # both engines
+    fdm["gear/gear-cmd-norm"] = 0.0
+    fdm["gear/gear-pos-norm"] = 0.0
+
+
+def apply_controls(fdm, action) -> None:
+    """Set one aircraft's 4-D action (elevator, aileron, rudder, throttle in [-1, 1])."""
+    a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+    thr = 0.5 * (float(a[3]) + 1.0)
+    for name, v in zip(CONTROL_PROPERTIES, (a[0], a[1], a[2], thr, thr), strict=True):
+        fdm[name] = float(v)
+
+
+def read_raw(fdm) -> np.ndarray:
+    return np.array([fdm[p] for p in RAW_PROPERTIES], np.float64)
+
+
+# -- geometry, observation and rules (vectorised) --------------------------------
+def _ecef_to_ned(lat, lon):
+    sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
+    z = np.zeros_like(lat)
+    return np.stack(
+        [
+            np.stack([-sl * co, -sl * so, cl], -1),
+            np.stack([-so, co, z], -1),
+            np.stack([-cl * co, -cl * so, -sl], -1),
+        ],
+        -2,
+    )
+
+
+def _ned_to_body(phi, theta, psi):
+    sf, cf, st, ct, sp, cp = (np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta),
+                              np.sin(psi), np.cos(psi))  # fmt: skip
+    return np.stack(
+        [
+            np.stack([ct * cp, ct * sp, -st], -1),
+            np.stack([sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct], -1),
+            np.stack([cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct], -1),
+        ],
+        -2,
+    )
+
+
+def geometry(raw):
+    """Relative geometry of the two aircraft of each env. ``raw`` ``[..., 2, NRAW]``
+    (:data:`RAW_PROPERTIES` of aircraft 0 and 1). Returns a dict of arrays, each
+    with axis ``-1`` (or ``-2`` for vectors) over the two aircraft, every quantity
+    from that aircraft's own point of view:
+
+    - ``los``: the opponent's position in own body axes (x forward, y right,
+      z down), ft; ``range``: their distance, ft;
+    - ``ata``: own nose angle to the opponent, rad in [0, pi] (the angle between
+      the body x-axis and the line of sight);
+    - ``rel_vel``: opponent velocity minus own, in own body axes, ft/s;
+    - ``opp_nose``: the opponent's body x-axis in own body axes (unit vector).
+    """
+    raw = np.asarray(raw, np.float64)
+    pos = ecef(raw[..., LAT], raw[..., LON], raw[..., ALT])  # [..., 2, 3]
+    rot = _ecef_to_ned(raw[..., LAT], raw[..., LON])  # [..., 2, 3, 3]
+    dcm = _ned_to_body(raw[..., PHI], raw[..., THETA], raw[..., PSI])
+    m = dcm @ rot  # ECEF -> own body
+    v_ned = raw[..., [VN, VE, VD]]
+    v_ecef = np.einsum("...ji,...j->...i", rot, v_ned)
+    opp = (slice(None),) * (raw.ndim - 2) + (slice(None, None, -1),)
+    d = pos[opp] - pos
+    los = np.einsum("...ij,...j->...i", m, d)
+    dist = np.sqrt(np.sum(d * d, -1))
+    ata = np.arctan2(np.hypot(los[..., 1], los[..., 2]), los[..., 0])
+    rel_vel = np.einsum("...ij,...j->...i", m, v_ecef[opp] - v_ecef)
+    nose_ecef = m[..., 0, :]  # body x-axis in ECEF
+    opp_nose = np.einsum("...ij,...j->...i", m, nose_ecef[opp])
+    return {"los": los, "range": dist, "ata": ata, "rel_vel": rel_vel, "opp_nose": opp_nose}
+
+
+def observe(raw, geo=None) -> np.ndarray:
+    """Observation ``[..., 2, OBS_DIM]`` float64 of each aircraft, from its own
+    point of view (layout :data:`OBS_NAMES`)."""
+    raw = np.asarray(raw, np.float64)
+    geo = geometry(raw) if geo is None else geo
+    opp = (slice(None),) * (raw.ndim - 2) + (slice(None, None, -1),)
+    own = [
+        raw[..., ALT] / 1e4,
+        -raw[..., VD] / 1e3,
+        np.sin(raw[..., PHI]),
+        np.cos(raw[..., PHI]),
+        np.sin(raw[..., THETA]),
+        np.cos(raw[..., THETA]),
+        raw[..., VT] / 1e3,
+        raw[..., ALPHA],
+        raw[..., BETA],
+        raw[..., P],
+        raw[..., Q],
+        raw[..., R],
+    ]
+    rel = [geo["los"][..., i] / 1e4 for i in range(3)] + [geo["range"] / 1e4]
+    rel += [geo["rel_vel"][..., i] / 1e3 for i in range(3)]
+    rel += [geo["ata"] / np.pi, geo["ata"][opp] / np.pi]
+    rel += [raw[opp][..., ALT] / 1e4, raw[opp][..., VT] / 1e3]
+    rel += [geo["opp_nose"][..., i] for i in range(3)]
+    return np.stack(own + rel, -1)
+
+
+def judge(raw, diverged, ata_prev, t_next, max_steps, dense_weight, geo=None):
+    """The rules of one agent step (paper B.3), vectorised over envs.
+
+    ``raw`` ``[n, 2, NRAW]``, ``diverged`` ``[n, 2]`` (a simulation that failed),
+    ``ata_prev`` ``[n, 2]`` (nose angles before the step), ``t_next`` ``[n]``
+    (agent steps taken including this one). An aircraft *crashes* below the
+    ``HARD_DECK_FT`` or when its simulation diverged; it is *nose on* when its
+    nose angle is under ``NOSE_ANGLE_DEG`` at under ``NOSE_RANGE_FT``. A side wins
+    when it is nose on or its opponent crashed; both at once is a tie; ``max_steps``
+    undecided is a tie (truncated). Reward of each aircraft: ``R_CRASH`` own crash
+    + ``R_NOSE`` nose on + ``R_OPP_CRASH`` opponent crash + ``dense_weight`` x the
+    decrease of its nose angle / pi.
+    """
+    geo = geometry(raw) if geo is None else geo
+    ata = geo["ata"]
+    crash = (raw[..., ALT] < HARD_DECK_FT) | np.asarray(diverged, bool)
+    nose = (ata < math.radians(NOSE_ANGLE_DEG)) & (geo["range"] < NOSE_RANGE_FT)
+    opp_crash = crash[..., ::-1]
+    win = nose | opp_crash
+    reward = R_CRASH * crash + R_NOSE * nose + R_OPP_CRASH * opp_crash
+    reward = reward + dense_weight * (np.asarray(ata_prev) - ata) / np.pi
+    both = win[..., 0] & win[..., 1]
+    winner = np.where(both, TIE, np.where(win[..., 0], 0, np.where(win[..., 1], 1, NO_WINNER)))
+    terminated = win[..., 0] | win[..., 1]
+    truncated = (np.asarray(t_next) >= max_steps) & ~terminated
+    return {
+        "reward": reward,
+        "winner": winner.astype(np.int32),
+        "terminated": terminated,
+        "truncated": truncated,
+        "crashed": crash,
+        "nose": nose,
+        "ata": ata,
+    }
+
+
+# -- the simulation core of one process --------------------------------------------
+class _Slot:
+    __slots__ = (
+        "fdms", "ep", "t", "psi", "finished", "trunc", "ata", "raw", "obs", "key", "row",
+    )  # fmt: skip
+
+    def __init__(self, fdms):
+        self.fdms = fdms
+        self.ep = -1
+        self.t = 0
+        self.psi = None
+        self.finished = False
+        self.trunc = False
+        self.ata = np.zeros(2)
+        self.raw = np.zeros((2, NRAW))
+        self.obs = np.zeros((2, OBS_DIM), np.float32)
+        self.key = None  # the last request served ...
+        self.row = None  # ... and its reply
+
+
+# reply fields of a step: name -> (per-env shape, dtype)
+STEP_FIELDS = {
+    "ep": ((), np.int32),
+    "t": ((), np.int32),
+    "obs": ((2, OBS_DIM), np.float32),
+    "term_obs": ((2, OBS_DIM), np.float32),
+    "reward": ((2,), np.float32),
+    "winner": ((), np.int32),
+    "done": ((), np.bool_),
+    "truncated": ((), np.bool_),
+    "crashed": ((2,), np.bool_),
+    "nose": ((2,), np.bool_),
+}
+
+
+def _empty(n: int) -> dict:
+    return {k: np.zeros((n,) + s, d) for k, (s, d) in STEP_FIELDS.items()}
+
+
+class Game:
+    """The JSBSim pairs of one process, keyed by slot (see the module docstring).
+
+    ``cfg`` of a request: ``(max_steps, steps_per_action, dt, dense_weight)``.
+    """
+
+    def __init__(self, root: str | None = None, spares: int = 256):
+        self.slots: dict[int, _Slot] = {}
+        self.root = root
+        self.spares: list = []  # freed FGFDMExec pairs, reused by new slots
+        self.max_spares = spares
+        fd, self.ic_path = tempfile.mkstemp(
+            prefix=f"acm_ic_{os.getpid()}_", suffix=".xml", dir=_tmp_dir()
+        )
+        os.close(fd)
+        self.fault_after = None  # test hook: os._exit after this many steps
+
+    def close(self):
+        self.slots.clear()
+        self.spares.clear()
+        try:
+            os.unlink(self.ic_path)
+        except OSError:
+            pass
+
+    # -- ops ---------------------------------------------------------------------
+    def reset(self, cfg, slots, eps, psi):
+        """Start episode ``eps[i]`` of ``slots[i]`` from ``psi[i]``; returns obs."""
+        self._restart(cfg, slots, eps, psi)
+        return np.stack([self.slots[int(s)].obs for s in slots]) if len(slots) else _empty(0)["obs"]
+
+    def free(self, slots):
+        for s in slots:
+            slot = self.slots.pop(int(s), None)
+            if slot is not None and len(self.spares) < self.max_spares:
+                self.spares.append(slot.fdms)
+
+    def step(self, cfg, slots, eps, ts, actions, psi, autoreset: bool):
+        """One agent step of every slot; returns ``(status [n], fields)`` (see
+        :data:`STEP_FIELDS`). ``autoreset``: finished episodes restart from ``psi``
+        in this same call (``obs`` is then the new episode's first observation and
+        ``term_obs`` the one that ended it)."""
+        max_steps, spa, _, dense = cfg
+        slots = np.asarray(slots, np.int64)
+        n = len(slots)
+        out = _empty(n)
+        status = np.zeros(n, np.int8)
+        actions = np.asarray(actions, np.float32)
+        ctrl = np.clip(actions, -1.0, 1.0).astype(np.float64)
+        ctrl[..., 3] = 0.5 * (ctrl[..., 3] + 1.0)  # throttle in [0, 1]
+        ctrl = ctrl.tolist()
+        keys = [None] * n
+        kind = np.full(n, _ADVANCE, np.int8)
+        replay = []
+        get = self.slots.get
+        for i, (slot, ep, t) in enumerate(
+            zip(slots.tolist(), eps.tolist(), ts.tolist(), strict=True)
+        ):
+            keys[i] = (ep, t, actions[i].tobytes(), autoreset)
+            s = get(slot)
+            if s is not None and s.key == keys[i]:
+                kind[i] = _CACHED  # a duplicated request: answered from the cache
+            elif s is None or s.ep != ep or s.t != t:
+                if t == 0:
+                    replay.append(i)  # a t = 0 state is replayed from its scenario
+                else:
+                    kind[i] = _STALE_KIND
+                    status[i] = _STALE
+        if replay:
+            idx = np.array(replay)
+            self._restart(cfg, slots[idx], eps[idx], psi[idx])
+        objs = [get(slot) for slot in slots.tolist()]
+        for i in np.flatnonzero(kind == _ADVANCE):
+            if objs[i].finished:
+                kind[i] = _FINISHED_AUTO if autoreset else _FROZEN
+
+        # Simulate (the JSBSim work), then judge every advanced env at once.
+        adv = np.flatnonzero(kind == _ADVANCE)
+        m = len(adv)
+        raws = np.zeros((m, 2, NRAW))
+        div = np.zeros((m, 2), bool)
+        ata_prev = np.zeros((m, 2))
+        t_next = np.zeros(m, np.int64)
+        advance = self._advance
+        for j, i in enumerate(adv.tolist()):
+            s = objs[i]
+            ata_prev[j] = s.ata
+            t_next[j] = s.t + 1
+            c = ctrl[i]
+            raws[j, 0], div[j, 0] = advance(s.fdms[0], c[0], spa, s.raw[0])
+            raws[j, 1], div[j, 1] = advance(s.fdms[1], c[1], spa, s.raw[1])
+        if self.fault_after is not None:
+            self.fault_after -= m
+            if self.fault_after <= 0:
+                os._exit(17)  # a test's simulated worker crash
+        geo = geometry(raws)
+        res = judge(raws, div, ata_prev, t_next, max_steps, dense, geo)
+        obs = observe(raws, geo).astype(np.float32)
+        done = res["terminated"] | res["truncated"]
+        for f in ("reward", "winner", "truncated", "crashed", "nose"):
+            out[f][adv] = res[f]
+        out["obs"][adv] = out["term_obs"][adv] = obs
+        out["done"][adv] = done
+        out["ep"][adv], out["t"][adv] = eps[adv], t_next
+        for j, i in enumerate(adv.tolist()):
+            s = objs[i]
+            s.raw, s.obs, s.ata, s.t = raws[j], obs[j], res["ata"][j], int(t_next[j])
+            s.finished, s.trunc = bool(done[j]), bool(res["truncated"][j])
+
+        # Episodes already finished: frozen (plain step) or restarted (autoreset).
+        for i in np.flatnonzero((kind == _FROZEN) | (kind == _FINISHED_AUTO)).tolist():
+            s = objs[i]
+            out["obs"][i] = out["term_obs"][i] = s.obs
+            out["done"][i], out["truncated"][i] = True, s.trunc
+            out["winner"][i] = NO_WINNER
+            out["ep"][i], out["t"][i] = s.ep, s.t
+        if autoreset:
+            restart = np.concatenate([adv[done], np.flatnonzero(kind == _FINISHED_AUTO)])
+            if len(restart):
+                new_eps = out["ep"][restart] + 1
+                self._restart(cfg, slots[restart], new_eps, psi[restart])
+                out["obs"][restart] = [objs[i].obs for i in restart.tolist()]
+                out["ep"][restart], out["t"][restart] = new_eps, 0
+        for i in np.flatnonzero((kind != _CACHED) & (kind != _STALE_KIND)).tolist():
+            objs[i].key, objs[i].row = keys[i], (out, i)
+        for i in np.flatnonzero(kind == _CACHED).tolist():
+            row_out, r = objs[i].row
+            for f, v in row_out.items():
+                out[f][i] = v[r]
+        return status, out
+
+    def raw_state(self, slot: int) -> np.ndarray:
+        """The last raw state ``[2, NRAW]`` of ``slot`` (tests and debugging)."""
+        return self.slots[int(slot)].raw.copy()
+
+    # -- internals ------------------------------------------------------------------
+    def _restart(self, cfg, slots, eps, psi):
+        _, _, dt, _ = cfg
+        ics = scenario_to_ic(psi)
+        raws = np.zeros((len(slots), 2, NRAW))
+        for j, slot in enumerate(slots):
+            s = self.slots.get(int(slot))
+            if s is None:
+                fdms = (
+                    self.spares.pop() if self.spares else (new_fdm(self.root), new_fdm(self.root))
+                )
+                s = self.slots[int(slot)] = _Slot(fdms)
+            for k in range(2):
+                start_fdm(s.fdms[k], ics[j, k], self.ic_path, dt)
+                raws[j, k] = read_raw(s.fdms[k])
+            s.ep, s.t, s.psi = int(eps[j]), 0, np.array(psi[j], np.float32)
+            s.finished = s.trunc = False
+            s.key = s.row = None
+        geo = geometry(raws)
+        obs = observe(raws, geo).astype(np.float32)
+        for j, slot in enumerate(slots):
+            s = self.slots[int(slot)]
+            s.raw, s.obs, s.ata = raws[j], obs[j], geo["ata"][j]
+
+    @staticmethod
+    def _advance(fdm, ctrl, steps: int, last_raw):
+        """Set the commands ``ctrl`` (elevator, aileron, rudder, throttle in [0, 1])
+        and run ``steps`` JSBSim steps; returns ``(raw, diverged)``. An exception
+        or a non-finite or runaway state is a divergence (the aircraft counts as
+        crashed; the last good state stands in for it in observations)."""
+        try:
+            fdm["fcs/elevator-cmd-norm"] = ctrl[0]
+            fdm["fcs/aileron-cmd-norm"] = ctrl[1]
+            fdm["fcs/rudder-cmd-norm"] = ctrl[2]
+            fdm["fcs/throttle-cmd-norm[0]"] = ctrl[3]
+            fdm["fcs/throttle-cmd-norm[1]"] = ctrl[3]
+            run = fdm.run
+            for _ in range(steps):
+                run()
+            raw = np.array([fdm[p] for p in RAW_PROPERTIES])
+        except Exception:  # noqa: BLE001 - any simulator failure ends the episode
+            return last_raw, True
+        if not np.isfinite(raw).all() or abs(raw[VT]) > DIVERGED_SPEED_FPS:
+            return last_raw, True
+        return raw, False
+
+
+def _tmp_dir() -> str:
+    return "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+
+
+# -- worker process ------------------------------------------------------------------
+def _worker_main(fd: int) -> None:
+    from multiprocessing.connection import Connection
+
+    conn = Connection(fd)
+    game = Game()
+    try:
+        while True:
+            try:
+                msg = pickle.loads(conn.recv_bytes())
+            except (EOFError, OSError):
+                return  # the main process went away
+            op, args = msg[0], msg[1:]
+            if op == "quit":
+                return
+            try:
+                if op == "ping":
+                    result = os.getpid()
+                elif op == "fault":
+                    game.fault_after = int(args[0])
+                    result = None
+                else:
+                    result = getattr(game, op)(*args)
+                reply = ("ok", result)
+            except Exception:  # noqa: BLE001 - reported to the main process
+                reply = ("error", traceback.format_exc())
+            conn.send_bytes(pickle.dumps(reply, protocol=pickle.HIGHEST_PROTOCOL))
+    finally:
+        game.close()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)  # no interpreter teardown (see _LocalGame on JSBSim's thread-locals)
+
+
+class _LocalGame:
+    """A :class:`Game` on a thread of its own in this process (``workers == 0``).
+
+    JSBSim keeps a Python logger object in thread-local storage of every thread
+    that used it, released when that thread ends, after the thread has given up
+    Python: a thread that ran JSBSim and then ends aborts the interpreter. XLA
+    runs host callbacks on its own threads, which end at exit. So in-process
+    JSBSim runs only on this thread, which never ends (a daemon, blocked on its
+    queue once the bridge is closed)."""
+
+    def __init__(self):
+        import queue
+
+        self._q = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._serve, name="acm-jsbsim", daemon=True)
+        self._thread.start()
+
+    def call(self, op: str, *args):
+        done = threading.Event()
+        box = [None, None]
+        self._q.put((op, args, done, box))
+        done.wait()
+        if box[1] is not None:
+            raise box[1]
+        return box[0]
+
+    def _serve(self):
+        game = Game()
+        while True:
+            op, args, done, box = self._q.get()
+            try:
+                box[0] = getattr(game, op)(*args)
+            except BaseException as e:  # noqa: BLE001 - re-raised by the caller
+                box[1] = e
+            done.set()
+
+    def close(self):
+        self.call("close")  # frees the simulators; the thread stays, idle
+
+
+class WorkerDied(Exception):
+    pass
+
+
+class _Worker:
+    """A worker process and its end of a socket pair."""
+
+    def __init__(self, index: int):
+        from multiprocessing.connection import Connection
+
+        self.index = index
+        ours, theirs = socket.socketpair()
+        self.proc = subprocess.Popen(
+            [sys.executable, os.path.abspath(__file__), "--worker", str(theirs.fileno())],
+            pass_fds=(theirs.fileno(),),
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,  # JSBSim's C++ chatter
+            close_fds=True,
+        )
+        theirs.close()
+        self.conn = Connection(ours.detach())
+        self.pid = self.proc.pid
+
+    def send(self, *msg) -> None:
+        try:
+            self.conn.send_bytes(pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL))
+        except OSError as e:
+            raise WorkerDied(str(e)) from e
+
+    def recv(self, timeout: float):
+        try:
+            if not self.conn.poll(timeout):
+                raise WorkerDied(f"no reply in {timeout:.0f} s")
+            kind, result = pickle.loads(self.conn.recv_bytes())
+        except (EOFError, OSError) as e:
+            raise WorkerDied(str(e) or type(e).__name__) from e
+        if kind == "error":
+            raise RuntimeError(f"jsbsim_bridge worker {self.index} failed:\n{result}")
+        return result
+
+    def stop(self, kill: bool = False) -> None:
+        if not kill:
+            try:
+                self.send("quit")
+            except WorkerDied:
+                pass
+        try:
+            self.conn.close()
+        except OSError:
+            pass
+        try:
+            self.proc.wait(timeout=0 if kill else 5)
+        except subprocess.TimeoutExpired:
+            pass
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+# -- the main-process pool --------------------------------------------------------------
+class Site:
+    """One call site of ``reset`` in a traced program (created at trace time). Its
+    slots, one per env of the batch it sees, are allocated at its first run and
+    reused by every later run; they are released when the site is garbage
+    collected (its program was dropped)."""
+
+    def __init__(self, bridge: Bridge):
+        self.bridge = bridge
+        self.ranges: dict[int, int] = {}  # batch size -> first slot
+        self._finalizer = weakref.finalize(self, Bridge._release, weakref.ref(bridge), self.ranges)
+
+    def slots(self, n: int) -> np.ndarray:
+        if n not in self.ranges:
+            self.ranges[n] = self.bridge._allocate(n)
+        return self.ranges[n] + np.arange(n, dtype=np.int64)
+
+
+class Bridge:
+    """JSBSim pairs keyed by slot, spread over ``workers`` processes (0: this
+    process). Thread-safe (one request at a time)."""
+
+    def __init__(self, workers: int, timeout: float = 300.0):
+        if workers < 0:
+            raise ValueError(f"workers must be >= 0, got {workers}")
+        self.n_workers = workers
+        self.timeout = timeout
+        self._lock = threading.Lock()
+        self._next_slot = 0
+        self._slot_ep: dict[int, int] = {}  # slot -> its current episode
+        self._lost: dict[int, list] = {}  # slot -> [episode lost with a worker, reported]
+        self._to_free: list[np.ndarray] = []
+        self.events: list[str] = []  # worker deaths and restarts, in order
+        self._local = _LocalGame() if workers == 0 else None
+        self._workers = [_Worker(k) for k in range(workers)]
+        for w in self._workers:
+            w.send("ping")
+        for w in self._workers:
+            w.recv(self.timeout)
+        self._closed = False
+
+    # -- public ------------------------------------------------------------------
+    def new_site(self) -> Site:
+        return Site(self)
+
+    def reset(self, site: Site, cfg, psi: np.ndarray):
+        """Start one episode per row of ``psi`` ``[n, 15]`` on the site's slots.
+        Returns ``(slots, episodes, obs)``."""
+        psi = np.asarray(psi, np.float32)
+        with self._lock:
+            self._free_pending()
+            slots = site.slots(len(psi))
+            eps = np.array([self._slot_ep.get(int(s), -1) + 1 for s in slots], np.int32)
+            obs = np.zeros((len(psi), 2, OBS_DIM), np.float32)
+            for k, idx in self._groups(slots).items():
+                obs[idx] = self._call_retry(k, "reset", cfg, slots[idx], eps[idx], psi[idx])
+            for s, e in zip(slots, eps, strict=True):
+                self._slot_ep[int(s)] = int(e)
+                self._lost.pop(int(s), None)
+        return slots.astype(np.int32), eps, obs
+
+    def step(self, cfg, slots, eps, ts, actions, psi, prev_obs, autoreset: bool) -> dict:
+        """One agent step of every env (see :meth:`Game.step`); a dead worker's
+        envs end as crashes of both aircraft (restarted from ``psi`` when
+        ``autoreset``) and the worker is restarted."""
+        slots = np.asarray(slots, np.int64)
+        eps, ts = np.asarray(eps, np.int32), np.asarray(ts, np.int32)
+        actions, psi = np.asarray(actions, np.float32), np.asarray(psi, np.float32)
+        prev_obs = np.asarray(prev_obs, np.float32)
+        n = len(slots)
+        if len(np.unique(slots)) != n:
+            raise RuntimeError(
+                "acm: one env state is stepped several times in one call (an env state "
+                "broadcast over a vmap axis); reset every env of the batch"
+            )
+        with self._lock:
+            self._free_pending()
+            out = _empty(n)
+            todo = np.ones(n, bool)
+            crash_rows = []
+            for i in range(n) if self._lost else ():
+                lost = self._lost.get(int(slots[i]))
+                if lost is not None and lost[0] == eps[i]:
+                    todo[i] = False
+                    if lost[1] and not autoreset:  # already ended: frozen
+                        out["obs"][i] = out["term_obs"][i] = prev_obs[i]
+                        out["done"][i], out["winner"][i] = True, NO_WINNER
+                        out["ep"][i], out["t"][i] = eps[i], ts[i]
+                    else:
+                        crash_rows.append(i)
+            groups = self._groups(slots, todo)
+            replies, dead = self._call_all(
+                {
+                    k: (
+                        "step",
+                        cfg,
+                        slots[idx],
+                        eps[idx],
+                        ts[idx],
+                        actions[idx],
+                        psi[idx],
+                        autoreset,
+                    )
+                    for k, idx in groups.items()
+                }
+            )
+            for k, (status, part) in replies.items():
+                idx = groups[k]
+                if np.any(status == _STALE):
+                    i = idx[np.flatnonzero(status == _STALE)[0]]
+                    raise RuntimeError(
+                        f"acm: stale env state for slot {slots[i]} (episode {eps[i]}, step "
+                        f"{ts[i]}): its simulator has moved on. A host simulator cannot "
+                        "branch: step each env state once, in order."
+                    )
+                for f, v in part.items():
+                    out[f][idx] = v
+            for k in dead:
+                crash_rows.extend(groups[k].tolist())
+            if crash_rows:
+                rows = np.array(sorted(crash_rows))
+                self._crash(cfg, rows, slots, eps, ts, psi, prev_obs, autoreset, out)
+            self._slot_ep.update(zip(slots.tolist(), out["ep"].tolist(), strict=True))
+        return out
+
+    def raw_state(self, slot: int) -> np.ndarray:
+        """Last raw state ``[2, NRAW]`` of ``slot``."""
+        with self._lock:
+            k = self._worker_of(slot)
+            if self._local is not None:
+                return self._local.call("raw_state", slot)
+            self._workers[k].send("raw_state", int(slot))
+            return self._workers[k].recv(self.timeout)
+
+    def worker_pids(self) -> list[int]:
+        return [w.pid for w in self._workers]
+
+    def inject_fault(self, worker: int, after_steps: int) -> None:
+        """Test hook: worker ``worker`` exits abruptly once it has advanced
+        ``after_steps`` more envs (a crash in the middle of a request)."""
+        with self._lock:
+            self._workers[worker].send("fault", after_steps)
+            self._workers[worker].recv(self.timeout)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for w in self._workers:
+            w.stop()
+        if self._local is not None:
+            self._local.close()
+
+    # -- internals -------------------------------------------------------------------
+    def _allocate(self, n: int) -> int:
+        base = self._next_slot
+        self._next_slot += n
+        if self._next_slot >= 2**31:
+            raise RuntimeError("acm: slot ids exhausted")
+        return base
+
+    @staticmethod
+    def _release(bridge_ref, ranges):
+        bridge = bridge_ref()
+        if bridge is not None and not bridge._closed:
+            for n, base in ranges.items():
+                bridge._to_free.append(base + np.arange(n, dtype=np.int64))
+
+    def _free_pending(self):
+        while self._to_free:
+            slots = self._to_free.pop()
+            for s in slots:
+                self._slot_ep.pop(int(s), None)
+                self._lost.pop(int(s), None)
+            for k, idx in self._groups(slots).items():
+                try:
+                    self._call(k, "free", slots[idx])
+                except WorkerDied:
+                    self._restart_worker(k, "while freeing slots")
+
+    def _worker_of(self, slot) -> int:
+        return int(slot) % self.n_workers if self.n_workers else 0
+
+    def _groups(self, slots, mask=None) -> dict[int, np.ndarray]:
+        keep = np.ones(len(slots), bool) if mask is None else mask
+        if not self.n_workers:
+            idx = np.flatnonzero(keep)
+            return {0: idx} if len(idx) else {}
+        owner = np.asarray(slots, np.int64) % self.n_workers
+        return {
+            k: idx for k in range(self.n_workers) if len(idx := np.flatnonzero(keep & (owner == k)))
+        }
+
+    def _call(self, k: int, op: str, *args):
+        if self._local is not None:
+            return self._local.call(op, *args)
+        w = self._workers[k]
+        w.send(op, *args)
+        return w.recv(self.timeout)
+
+    def _call_all(self, requests: dict):
+        """Send every worker its request, then collect: ``(replies, dead)``."""
+        if self._local is not None:
+            return {k: self._local.call(*req) for k, req in requests.items()}, []
+        sent, dead = [], []
+        for k, req in requests.items():
+            try:
+                self._workers[k].send(*req)
+                sent.append(k)
+            except WorkerDied:
+                dead.append(k)
+        replies = {}
+        for k in sent:
+            try:
+                replies[k] = self._workers[k].recv(self.timeout)
+            except WorkerDied:
+                dead.append(k)
+        for k in dead:
+            self._restart_worker(k, "during a step")
+        return replies, dead
+
+    def _call_retry(self, k: int, op: str, *args):
+        """A request that does not depend on the worker's state (reset): on a dead
+        worker, restart it and try once more."""
+        try:
+            return self._call(k, op, *args)
+        except WorkerDied:
+            self._restart_worker(k, f"during {op}")
+            return self._call(k, op, *args)
+
+    def _restart_worker(self, k: int, when: str) -> None:
+        old = self._workers[k]
+        code = old.proc.poll()
+        old.stop(kill=True)
+        lost = 0
+        for s, e in self._slot_ep.items():
+            if s % self.n_workers == k:
+                self._lost[s] = [e, False]
+                lost += 1
+        new = _Worker(k)
+        self._workers[k] = new
+        new.send("ping")
+        new.recv(self.timeout)
+        msg = (
+            f"jsbsim_bridge: worker {k} (pid {old.pid}) died {when} (exit code {code}); "
+            f"restarted as pid {new.pid}; its {lost} running episode(s) end as crashes"
+        )
+        self.events.append(msg)
+        print(msg, file=sys.stderr, flush=True)
+
+    def _crash(self, cfg, rows, slots, eps, ts, psi, prev_obs, autoreset, out):
+        """Episodes lost with a worker end as crashes of both aircraft."""
+        max_steps, _, _, _ = cfg
+        both = R_CRASH + R_OPP_CRASH
+        for i in rows:
+            out["obs"][i] = out["term_obs"][i] = prev_obs[i]
+            out["reward"][i] = both
+            out["winner"][i] = TIE
+            out["done"][i] = True
+            out["crashed"][i] = True
+            out["ep"][i], out["t"][i] = eps[i], ts[i] + 1
+            self._lost[int(slots[i])] = [int(eps[i]), True]
+        if autoreset:
+            for k, idx in self._groups(slots[rows]).items():
+                sel = rows[idx]
+                new_eps = eps[sel] + 1
+                out["obs"][sel] = self._call_retry(k, "reset", cfg, slots[sel], new_eps, psi[sel])
+                out["ep"][sel], out["t"][sel] = new_eps, 0
+                for s in slots[sel]:
+                    self._lost.pop(int(s), None)
+
+
+_BRIDGES: dict[tuple, Bridge] = {}
+_BRIDGES_LOCK = threading.Lock()
+
+
+def get_bridge(workers: int | None = None, timeout: float = 300.0) -> Bridge:
+    """The process-wide bridge with ``workers`` processes (None: one per core;
+    0: in this process), started on first use."""
+    w = (os.cpu_count() or 1) if workers is None else int(workers)
+    key = (w, float(timeout))
+    with _BRIDGES_LOCK:
+        b = _BRIDGES.get(key)
+        if b is None or b._closed:
+            b = _BRIDGES[key] = Bridge(w, timeout)
+        return b
+
+
+def shutdown_all() -> None:
+    """Stop every bridge's workers (also run at interpreter exit)."""
+    with _BRIDGES_LOCK:
+        for b in _BRIDGES.values():
+            b.close()
+        _BRIDGES.clear()
+
+
+atexit.register(shutdown_all)
+
+
+if __name__ == "__main__" and len(sys.argv) == 3 and sys.argv[1] == "--worker":
+    _worker_main(int(sys.argv[2]))
