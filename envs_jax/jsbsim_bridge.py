@@ -421,6 +421,7 @@ class Game:
         self.root = root
         self.spares: list = []  # freed FGFDMExec pairs, reused by new slots
         self.max_spares = spares
+        _sweep_ic_files()
         fd, self.ic_path = tempfile.mkstemp(
             prefix=f"acm_ic_{os.getpid()}_", suffix=".xml", dir=_tmp_dir()
         )
@@ -593,7 +594,30 @@ class Game:
 
 
 def _tmp_dir() -> str:
-    return "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+    shm = "/dev/shm"
+    return shm if os.path.isdir(shm) and os.access(shm, os.W_OK) else tempfile.gettempdir()
+
+
+def _sweep_ic_files() -> None:
+    """Remove initial-condition files left by processes that died (killed workers)."""
+    d = _tmp_dir()
+    try:
+        names = os.listdir(d)
+    except OSError:
+        return
+    for name in names:
+        parts = name.split("_")
+        if len(parts) < 4 or not name.startswith("acm_ic_") or not parts[2].isdigit():
+            continue
+        try:
+            os.kill(int(parts[2]), 0)
+        except ProcessLookupError:
+            try:
+                os.unlink(os.path.join(d, name))
+            except OSError:
+                pass
+        except OSError:
+            pass
 
 
 # -- worker process ------------------------------------------------------------------
