@@ -133,7 +133,7 @@ class TrainConfig:
     epoch, after the genetic step, descending the ego's smooth surrogate return on
     the scenario's own psi (gemsjax.differentiable.refine_genopt; pure-JAX games
     only; their rollouts count in extra_steps). 0: off, the paper's method."""
-    genopt_grad_lr: float = 0.05
+    genopt_grad_lr: float = 0.02
     """GEMS: Adam step size of --genopt-grad-steps (GenOpt actions lie in [-1, 1])."""
     library_capacity: int = 256
     """Checkpoints kept in the opponent library (a ring: the oldest is replaced)."""
