@@ -29,6 +29,7 @@ import envs_jax
 from gemsjax import genopt, library, parallel, ppo
 from gemsjax.config import TrainConfig
 from gemsjax.curricula.base import Curriculum, EpochResults, Tools
+from gemsjax.curricula.gems import with_genopt_grad
 from gemsjax.networks import Actor, Critic, sample_action
 
 
@@ -88,6 +89,7 @@ def make_learner(config: TrainConfig, curriculum: Curriculum | None = None, mesh
     actor = Actor(spec.act_dim, p.hidden, p.activation, p.init_log_std)
     critic = Critic(p.hidden, p.activation)
     cur = curriculum or curricula.make(config.algo, config, Tools(base_env, actor))
+    cur = with_genopt_grad(cur, config, actor)  # --genopt-grad-steps; unchanged when 0
     how = parallel.placement(mesh, config.num_seeds, config.scenarios)
     return Learner(
         config, envs_jax.AutoReset(base_env), cur, actor, critic, ppo.make_optimizer(p), mesh, how
