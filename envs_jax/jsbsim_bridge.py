@@ -490,18 +490,25 @@ class Game:
         # Simulate (the JSBSim work), then judge every advanced env at once.
         adv = np.flatnonzero(kind == _ADVANCE)
         m = len(adv)
-        raws = np.zeros((m, 2, NRAW))
-        div = np.zeros((m, 2), bool)
-        ata_prev = np.zeros((m, 2))
-        t_next = np.zeros(m, np.int64)
+        rows, prev, nxt = [], [], []
+        failed = [math.nan] * NRAW  # JSBSim raised: a divergence, caught below
         advance = self._advance
-        for j, i in enumerate(adv.tolist()):
+        for i in adv.tolist():
             s = objs[i]
-            ata_prev[j] = s.ata
-            t_next[j] = s.t + 1
+            prev.append(s.ata)
+            nxt.append(s.t + 1)
             c = ctrl[i]
-            raws[j, 0], div[j, 0] = advance(s.fdms[0], c[0], spa, s.raw[0])
-            raws[j, 1], div[j, 1] = advance(s.fdms[1], c[1], spa, s.raw[1])
+            rows.append(
+                (advance(s.fdms[0], c[0], spa) or failed, advance(s.fdms[1], c[1], spa) or failed)
+            )
+        raws = np.array(rows, np.float64).reshape(m, 2, NRAW)
+        ata_prev = np.array(prev, np.float64).reshape(m, 2)
+        t_next = np.array(nxt, np.int64)
+        # A diverged aircraft (exception, non-finite or runaway state) counts as
+        # crashed; its last good state stands in for it in the observations.
+        div = ~np.isfinite(raws).all(-1) | (np.abs(raws[..., VT]) > DIVERGED_SPEED_FPS)
+        for j, k in zip(*np.nonzero(div), strict=True):
+            raws[j, k] = objs[adv[j]].raw[k]
         if self.fault_after is not None:
             self.fault_after -= m
             if self.fault_after <= 0:
@@ -515,10 +522,12 @@ class Game:
         out["obs"][adv] = out["term_obs"][adv] = obs
         out["done"][adv] = done
         out["ep"][adv], out["t"][adv] = eps[adv], t_next
-        for j, i in enumerate(adv.tolist()):
+        ata = res["ata"]
+        for j, (i, t, d, tr) in enumerate(
+            zip(adv.tolist(), nxt, done.tolist(), res["truncated"].tolist(), strict=True)
+        ):
             s = objs[i]
-            s.raw, s.obs, s.ata, s.t = raws[j], obs[j], res["ata"][j], int(t_next[j])
-            s.finished, s.trunc = bool(done[j]), bool(res["truncated"][j])
+            s.raw, s.obs, s.ata, s.t, s.finished, s.trunc = raws[j], obs[j], ata[j], t, d, tr
 
         # Episodes already finished: frozen (plain step) or restarted (autoreset).
         for i in np.flatnonzero((kind == _FROZEN) | (kind == _FINISHED_AUTO)).tolist():
@@ -571,11 +580,11 @@ class Game:
             s.raw, s.obs, s.ata = raws[j], obs[j], geo["ata"][j]
 
     @staticmethod
-    def _advance(fdm, ctrl, steps: int, last_raw):
+    def _advance(fdm, ctrl, steps: int):
         """Set the commands ``ctrl`` (elevator, aileron, rudder, throttle in [0, 1])
-        and run ``steps`` JSBSim steps; returns ``(raw, diverged)``. An exception
-        or a non-finite or runaway state is a divergence (the aircraft counts as
-        crashed; the last good state stands in for it in observations)."""
+        and run ``steps`` JSBSim steps; returns the raw state (a list), or None when
+        JSBSim raised (a divergence, like a non-finite or runaway state; see
+        :meth:`step`)."""
         try:
             fdm["fcs/elevator-cmd-norm"] = ctrl[0]
             fdm["fcs/aileron-cmd-norm"] = ctrl[1]
@@ -585,12 +594,9 @@ class Game:
             run = fdm.run
             for _ in range(steps):
                 run()
-            raw = np.array([fdm[p] for p in RAW_PROPERTIES])
+            return [fdm[p] for p in RAW_PROPERTIES]
         except Exception:  # noqa: BLE001 - any simulator failure ends the episode
-            return last_raw, True
-        if not np.isfinite(raw).all() or abs(raw[VT]) > DIVERGED_SPEED_FPS:
-            return last_raw, True
-        return raw, False
+            return None
 
 
 def _tmp_dir() -> str:
