@@ -827,7 +827,11 @@ def interim_rows(rrs: dict[int, RoundRobin], final: RoundRobin | None = None, fi
     final one at ``final_mark`` when given."""
     items = sorted(rrs.items())
     if final is not None and final_mark is not None and final_mark not in rrs:
-        items.append((final_mark, final))
+        # A mark whose snapshots were saved at the very end holds the final agents:
+        # the final round robin (its full games) stands for it.
+        same = [m for m, rr in items if {r.source for r in rr.runs} == {f"snapshot@{final_mark}"}]
+        items = [(m, rr) for m, rr in items if m not in same]
+        items.append((same[0] if same else final_mark, final))
     rows = []
     for mark, rr in items:
         for m in rr.methods:
