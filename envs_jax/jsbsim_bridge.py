@@ -789,16 +789,24 @@ class Bridge:
         self._lock = threading.Lock()
         self._next_slot = 0
         self._slot_ep: dict[int, int] = {}  # slot -> its current episode
+        self._finished: set[int] = set()  # slots whose episode ended (plain steps)
         self._lost: dict[int, list] = {}  # slot -> [episode lost with a worker, reported]
         self._to_free: list[np.ndarray] = []
         self.events: list[str] = []  # worker deaths and restarts, in order
         self._local = _LocalGame() if workers == 0 else None
-        self._workers = [_Worker(k) for k in range(workers)]
-        for w in self._workers:
-            w.send("ping")
-        for w in self._workers:
-            w.recv(self.timeout)
         self._closed = False
+        self._workers = [_Worker(k) for k in range(workers)]
+        try:
+            for w in self._workers:
+                w.send("ping")
+            for w in self._workers:
+                w.recv(self.timeout)
+        except WorkerDied as e:
+            self.close()
+            raise RuntimeError(
+                f"jsbsim_bridge: a worker process did not start ({e}); its error, if any, "
+                f"is on stderr above (it runs {sys.executable} {os.path.abspath(__file__)})"
+            ) from e
 
     # -- public ------------------------------------------------------------------
     def new_site(self) -> Site:
@@ -818,6 +826,7 @@ class Bridge:
             for s, e in zip(slots, eps, strict=True):
                 self._slot_ep[int(s)] = int(e)
                 self._lost.pop(int(s), None)
+            self._finished.difference_update(slots.tolist())
         return slots.astype(np.int32), eps, obs
 
     def step(self, cfg, slots, eps, ts, actions, psi, prev_obs, autoreset: bool) -> dict:
@@ -882,6 +891,11 @@ class Bridge:
                 rows = np.array(sorted(crash_rows))
                 self._crash(cfg, rows, slots, eps, ts, psi, prev_obs, autoreset, out)
             self._slot_ep.update(zip(slots.tolist(), out["ep"].tolist(), strict=True))
+            if autoreset:
+                self._finished.difference_update(slots.tolist())
+            else:
+                self._finished.update(slots[out["done"]].tolist())
+                self._finished.difference_update(slots[~out["done"]].tolist())
         return out
 
     def raw_state(self, slot: int) -> np.ndarray:
@@ -933,6 +947,7 @@ class Bridge:
             for s in slots:
                 self._slot_ep.pop(int(s), None)
                 self._lost.pop(int(s), None)
+            self._finished.difference_update(slots.tolist())
             for k, idx in self._groups(slots).items():
                 try:
                     self._call(k, "free", slots[idx])
@@ -996,8 +1011,9 @@ class Bridge:
         lost = 0
         for s, e in self._slot_ep.items():
             if s % self.n_workers == k:
-                self._lost[s] = [e, False]
-                lost += 1
+                ended = s in self._finished  # already over: stays finished, no crash
+                self._lost[s] = [e, ended]
+                lost += not ended
         new = _Worker(k)
         self._workers[k] = new
         new.send("ping")
