@@ -13,6 +13,7 @@ _REGISTRY: dict[str, str] = {
     "pong": "envs_jax.pong:Pong",
     "volley": "envs_jax.volley:Volley",
     "simple_adversary": "envs_jax.simple_adversary:SimpleAdversary",
+    "ant_sumo": "envs_jax.ant_sumo:AntSumo",
     "acm": "envs_jax.acm:ACM",
 }
 

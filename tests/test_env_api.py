@@ -10,7 +10,9 @@ import pytest
 import envs_jax
 from envs_jax.base import EnvSpec
 
-PURE_JAX = [n for n in envs_jax.registered() if n in ("pong", "volley", "simple_adversary")]
+PURE_JAX = [
+    n for n in envs_jax.registered() if n in ("pong", "volley", "simple_adversary", "ant_sumo")
+]
 # Shorter episodes for games whose steps are costly (ACM: JSBSim, 20 steps of 0.2 s).
 FAST = {"acm": dict(max_time=4.0)}
 
