@@ -62,7 +62,7 @@ degrees about z swaps them exactly):
   12:20  own joint velocities x 0.1 (rad/s)
   20:23  own torso velocity, own frame (m/s)
   23:26  own torso angular velocity, own frame, x 0.1 (rad/s)
-  26:29  the ring's centre (on the ring's top, below the torso) in the own frame
+  26:29  the centre of the ring's top relative to the torso, own frame
   29     own distance to the ring's edge (``ring_radius`` - torso xy radius)
   30:33  opponent torso position relative to the own, own frame
   33:42  opponent torso orientation relative to the own (``R^T R_opp``, rows)
@@ -72,11 +72,13 @@ degrees about z swaps them exactly):
   54     fraction of the time limit left
 
 Left out of the reference's observation (``AntFighter._get_obs``): the external
-contact forces ``cfrc_ext`` of every body (clipped to [-1, 1] there, 6 per body):
-MJX's step does not fill ``cfrc_ext`` (it needs an extra ``rne_postconstraint``
-pass per step, with the contact forces, which costs about as much as a second
-dynamics pass), and the torso poses and velocities already show what a contact
-does a step later. Also left out are the world-frame poses (the reference gives
+contact forces ``cfrc_ext`` of every body (clipped to [-1, 1] there, 6 per body).
+MJX's step does not fill ``cfrc_ext``; an extra pass after the solve does
+(``mujoco.mjx._src.smooth.rne_postconstraint``, private, as is the field, read
+through ``Data._impl``; measured 1% slower per agent step at batch 256, so speed is
+not the reason). They would add 78 values per ant (13 bodies x 6: the observation
+would grow from 55 to 133), and the torso poses and velocities show what a contact
+does one step later. Also left out are the world-frame poses (the reference gives
 both ants' raw ``qpos``): every position here is relative (own frame, ring centre)
 so that one policy plays either side. The reference's radius and remaining-steps
 entries are kept as the ring-edge distances and the time fraction.
