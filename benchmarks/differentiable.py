@@ -24,11 +24,12 @@ ways of looking for scenarios it loses, at an equal number of game rollouts
 
 Reported per method: distinct losing scenarios found per 1,000 rollouts (a rollout
 whose game the ego lost, counted once per distinct game: same ``psi`` and the same
-opponent actions over the steps played), the loss rate of the method's last batch,
-and the wall time (a gradient rollout costs a forward and a backward pass). Also a
-line test: the share of random starts whose surrogate goes down after a small step
-(``1e-2`` in L2 over the table) along the negative gradient, and along a random
-direction.
+opponent actions over the steps played; the JSON's ``*_loss_rate_per_1k_rollouts``),
+all lost rollouts per 1,000 (repeats of a game included), the loss rate of the
+method's last batch, and the wall time (a gradient rollout costs a forward and a
+backward pass). Also a line test: the share of random starts whose surrogate goes
+down after a small step (``1e-2`` in L2 over the table) along the negative
+gradient, and along a random direction.
 
 Part 2, GEMS. GEMS trained with ``--genopt-grad-steps 0`` (the paper's method) and
 ``--genopt-grad-steps K`` (``--grad-steps``), ``--gems-seeds`` seeds x
@@ -45,6 +46,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -60,20 +63,27 @@ from gemsjax.run import train
 METHODS = ("random", "grad", "genetic", "genetic+grad")
 
 
-def train_or_resume(cfg: TrainConfig, log) -> float:
+def train_or_resume(cfg: TrainConfig, log) -> None:
     """Train the run of ``cfg`` (its ``out``) unless it has its agent; resume an
-    unfinished one. Returns seconds spent."""
+    unfinished one. Each training runs in a fresh process (``--train-one``): twice,
+    on the 2-core CPU, a training started in this process after the search part and
+    another training hung before its first checkpoint (every XLA CPU thread idle, the
+    host waiting on the initial state); a fresh process never did."""
     run_dir = Path(cfg.out)
     if (run_dir / AGENT).is_file():
         log(f"{run_dir}: trained already")
-        return 0.0
+        return
+    subprocess.run([sys.executable, __file__, "--train-one", cfg.to_json()], check=True)
+
+
+def _train_one(config_json: str) -> None:
+    cfg = TrainConfig.from_dict(json.loads(config_json))
+    run_dir = Path(cfg.out)
     if (run_dir / CHECKPOINT).is_file():
         cfg = TrainConfig(resume=str(run_dir), steps=cfg.steps)
     elif run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= {"config.json"}:
         (run_dir / "config.json").unlink(missing_ok=True)  # stopped before its first save
-    t0 = time.perf_counter()
-    train(cfg, log=log)
-    return time.perf_counter() - t0
+    train(cfg, log=lambda msg: print(msg, flush=True))
 
 
 # -- part 1: search ----------------------------------------------------------------
@@ -98,18 +108,26 @@ class Tally:
 
     def __init__(self):
         self.rollouts = 0
+        self.lost_rollouts = 0
         self.lost: set[bytes] = set()
 
     def add(self, sc: genome.Scenarios, ep: differentiable.Episode):
         self.rollouts += sc.num
         lost = np.asarray(ep.outcome) < 0
+        self.lost_rollouts += int(lost.sum())
         if lost.any():
             keys = played_keys(sc.psi, sc.genopt_action, sc.genopt_hold, sc.genopt_length, ep.steps)
             self.lost.update(k for k, is_lost in zip(keys, lost, strict=True) if is_lost)
 
     @property
     def per_1k(self) -> float:
+        """Distinct lost games per 1,000 rollouts."""
         return 1000.0 * len(self.lost) / max(self.rollouts, 1)
+
+    @property
+    def all_per_1k(self) -> float:
+        """Lost rollouts per 1,000, repeats of a game included."""
+        return 1000.0 * self.lost_rollouts / max(self.rollouts, 1)
 
 
 class Searchers:
@@ -259,6 +277,9 @@ def gems_runs(args, out: Path, log):
 
 
 def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["--train-one"]:
+        return _train_one(argv[1])
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--env", default="pong", choices=["pong", "volley"])
     ap.add_argument("--ego-steps", type=int, default=2_000_000)
@@ -304,18 +325,23 @@ def main(argv=None):
         f"random starts; {rollouts:,} rollouts a method per repetition, {args.repeats} "
         f"repetitions ({args.chains} chains x {args.steps + 1}); mean ± std over repetitions"
     )
-    print(f"{'method':<14}{'lost games / 1k rollouts':>26}{'last batch loss %':>20}{'wall s':>9}")
+    print(
+        f"{'method':<14}{'distinct lost games / 1k rollouts':>35}{'lost rollouts / 1k':>20}"
+        f"{'last batch loss %':>20}{'wall s':>9}"
+    )
     for m in METHODS:
         per_1k = np.array([t.per_1k for t, _, _ in results[m]])
+        all_1k = np.array([t.all_per_1k for t, _, _ in results[m]])
         last = 100 * np.array([x for _, x, _ in results[m]])
         wall = np.array([s for _, _, s in results[m]])
         print(
-            f"{m:<14}{per_1k.mean():>19.1f} ± {per_1k.std():<5.1f}"
-            f"{last.mean():>13.1f} ± {last.std():<5.1f}{wall.mean():>8.1f}"
+            f"{m:<14}{per_1k.mean():>28.1f} ± {per_1k.std():<5.1f}{all_1k.mean():>13.1f} ± "
+            f"{all_1k.std():<5.1f}{last.mean():>12.1f} ± {last.std():<5.1f}{wall.mean():>8.1f}"
         )
         tag = f"{env}_{m.replace('+', '_')}_search"
         flat[f"{tag}_loss_rate_per_1k_rollouts"] = round(float(per_1k.mean()), 2)
         flat[f"{tag}_loss_rate_per_1k_rollouts_std"] = round(float(per_1k.std()), 2)
+        flat[f"{tag}_lost_rollouts_per_1k"] = round(float(all_1k.mean()), 2)
         flat[f"{tag}_last_batch_loss_pct"] = round(float(last.mean()), 2)
         flat[f"{tag}_wall_s"] = round(float(wall.mean()), 2)
     grad_share, rand_share = line_test(game, agent.params, jax.random.PRNGKey(77), args.chains)
