@@ -242,7 +242,11 @@ def resolve(config: TrainConfig) -> TrainConfig:
     baselines = dataclasses.replace(
         b,
         psro_match_times=b.psro_match_times or game["match_times"],
-        psro_eval_chunk=b.psro_eval_chunk or (16 if jax.default_backend() == "cpu" else 64),
+        psro_eval_chunk=(
+            b.psro_eval_chunk
+            if b.psro_eval_chunk is not None
+            else (16 if jax.default_backend() == "cpu" else 64)
+        ),
         gc_eval_size=b.gc_eval_size or scenarios,
         spdl_penalty=b.spdl_penalty if b.spdl_penalty is not None else game["penalty"],
     )
