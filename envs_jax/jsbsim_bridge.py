@@ -212,12 +212,29 @@ def ic_file_text(ic) -> str:
     )
 
 
+def jsbsim_root() -> str:
+    """JSBSim's data folder (aircraft, engine, systems). ``get_default_root_dir``
+    fails for a package installed with ``pip --target``; the wheel keeps the data
+    beside the module, so fall back to that."""
+    import os
+
+    import jsbsim
+
+    try:
+        return jsbsim.get_default_root_dir()
+    except OSError:
+        here = os.path.dirname(jsbsim.__file__)
+        if os.path.isdir(os.path.join(here, "aircraft")):
+            return here
+        raise
+
+
 def new_fdm(root: str | None = None):
     """A loaded F-15 (debug output off)."""
     import jsbsim
 
     jsbsim.FGJSBBase().debug_lvl = 0  # no banner
-    fdm = jsbsim.FGFDMExec(root or jsbsim.get_default_root_dir())
+    fdm = jsbsim.FGFDMExec(root or jsbsim_root())
     fdm.set_debug_level(0)
     if not fdm.load_model(MODEL):
         raise RuntimeError(f"JSBSim could not load model {MODEL!r}")
