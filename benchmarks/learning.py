@@ -4,22 +4,82 @@ goal seeking for SimpleAdversary) over many random scenarios, sides balanced.
 
     python benchmarks/learning.py --env pong --steps 2000000
     python benchmarks/learning.py --env volley --steps 2000000 --games 400
+    python benchmarks/learning.py --env acm --env-option max_time=60 --steps 2500000 \
+        --scenarios 32 --envs-per-scenario 2 --games 200 --eval-default-game  # README
+    python benchmarks/learning.py --run runs/learning-acm --games 200 --eval-default-game
 
-Prints a table of Win:Tie:Lose per opponent for the untrained and the trained ego,
-then one flat JSON object on the last line. The run folder is kept (``--out``).
+Prints a table of Win:Tie:Lose per opponent for the untrained and the trained ego
+(and the ego's crash rate where the game's info has "crashed", ACM), the
+curriculum's win/tie/loss rates and mean return early and late in training (from
+metrics.jsonl), then one flat JSON object on the last line. The run folder is kept
+(``--out``); ``--run`` evaluates a finished one again without training.
+
+``--env-option KEY=VALUE`` sets a configuration field of the game (e.g. ACM's
+``max_time``) for training and evaluation alike. TrainConfig has no field for game
+options, so this script makes ``envs_jax.make`` apply them in its own process and
+writes them to ``env_options.json`` in the run folder; the run's config.json does
+not know them. To load the run elsewhere, call ``use_env_options`` with them first:
+``load_agent`` checks the saved epoch length against the game's episode (a run
+with ACM's ``max_time=60`` fails that check against the default 300 s game); the
+loaded actor can then play any game length.
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import json
 import time
+from pathlib import Path
 
 import jax
+import numpy as np
 
+import envs_jax
+from gemsjax import checkpoint as ckpt
 from gemsjax import evaluation, load_agent, trainer
 from gemsjax.config import PPOConfig, TrainConfig, resolve
 from gemsjax.run import train
+
+_UNPATCHED_MAKE = envs_jax.make
+
+
+def use_env_options(name: str, options: dict) -> None:
+    """Make ``envs_jax.make(name)`` give the game with ``options`` set, in this
+    process (the trainer and the evaluation both make their game by name)."""
+    if not options:
+        return
+    envs_jax.make(name, **options)  # unknown options fail here, clearly
+    make = envs_jax.make
+
+    def make_with_options(n, **overrides):
+        return make(n, **({**options, **overrides} if n == name else overrides))
+
+    envs_jax.make = make_with_options
+
+
+def _option(text: str):
+    key, _, value = text.partition("=")
+    try:
+        return key, ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return key, value
+
+
+def curriculum_summary(run_dir, frac: float = 0.1) -> dict:
+    """Mean win/tie/loss rate and return of the curriculum's games over the first
+    and the last ``frac`` of the epochs (all seeds), from metrics.jsonl."""
+    rows = [json.loads(line) for line in open(Path(run_dir) / "metrics.jsonl")]
+    epochs = sorted({r["epoch"] for r in rows})
+    k = max(1, round(frac * len(epochs)))
+    out = {}
+    for part, ep in (("early", set(epochs[:k])), ("late", set(epochs[-k:]))):
+        sel = [r for r in rows if r["epoch"] in ep]
+        out[part] = {"epochs": f"{min(ep)}-{max(ep)}"}
+        for f in ("win_rate", "tie_rate", "loss_rate", "mean_return"):
+            out[part][f] = float(np.mean([r[f] for r in sel]))
+    out["num_epochs"] = len(epochs)
+    return out
 
 
 def main(argv=None):
@@ -35,55 +95,121 @@ def main(argv=None):
     ap.add_argument("--ent-coef", type=float, default=0.0)
     ap.add_argument("--games", type=int, default=400)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=None, help="run folder (default runs/learning-<env>-<time>)")
-    args = ap.parse_args(argv)
-    out = args.out or f"runs/learning-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}"
-    cfg = TrainConfig(
-        env=args.env,
-        algo=args.algo,
-        steps=args.steps,
-        seed=args.seed,
-        scenarios=args.scenarios,
-        envs_per_scenario=args.envs_per_scenario,
-        rollout_len=args.rollout_len,
-        out=out,
-        epochs_per_chunk=10,
-        ppo=PPOConfig(
-            hidden=(args.hidden, args.hidden),
-            update_epochs=args.update_epochs,
-            ent_coef=args.ent_coef,
-        ),
+    ap.add_argument(
+        "--env-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a configuration field of the game, e.g. max_time=60 (ACM); repeatable",
     )
-    t0 = time.perf_counter()
-    run_dir = train(cfg)
-    wall = time.perf_counter() - t0
+    ap.add_argument("--out", default=None, help="run folder (default runs/learning-<env>-<time>)")
+    ap.add_argument(
+        "--run",
+        default=None,
+        help="evaluate this finished run (its config.json, env_options.json) instead of "
+        "training one; the training flags are then ignored",
+    )
+    ap.add_argument(
+        "--eval-default-game",
+        action="store_true",
+        help="with --env-option: also play the game with its default configuration",
+    )
+    args = ap.parse_args(argv)
+    wall = None
+    if args.run:
+        run_dir = Path(args.run)
+        opt_file = run_dir / "env_options.json"
+        env_options = json.loads(opt_file.read_text()) if opt_file.exists() else {}
+        cfg = ckpt.load_config(run_dir)
+        use_env_options(cfg.env, env_options)
+    else:
+        out = args.out or f"runs/learning-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}"
+        env_options = dict(_option(o) for o in args.env_option)
+        use_env_options(args.env, env_options)
+        cfg = TrainConfig(
+            env=args.env,
+            algo=args.algo,
+            steps=args.steps,
+            seed=args.seed,
+            scenarios=args.scenarios,
+            envs_per_scenario=args.envs_per_scenario,
+            rollout_len=args.rollout_len,
+            out=out,
+            epochs_per_chunk=10,
+            ppo=PPOConfig(
+                hidden=(args.hidden, args.hidden),
+                update_epochs=args.update_epochs,
+                ent_coef=args.ent_coef,
+            ),
+        )
+        t0 = time.perf_counter()
+        run_dir = train(cfg)
+        wall = time.perf_counter() - t0
+        if env_options:
+            (Path(run_dir) / "env_options.json").write_text(json.dumps(env_options) + "\n")
+    cfg = resolve(cfg)
     agent = load_agent(run_dir)
-    learner = trainer.make_learner(resolve(cfg))
-    untrained = trainer.init_state(learner, jax.random.PRNGKey(args.seed)).params["actor"]
+    learner = trainer.make_learner(cfg)
+    untrained = trainer.init_state(learner, jax.random.PRNGKey(cfg.seed)).params["actor"]
     spec = learner.env.spec
     opponents = {
         "random": evaluation.random_policy(spec.act_dim),
-        "scripted": evaluation.scripted_policy(args.env),
+        "scripted": evaluation.scripted_policy(cfg.env),
     }
     results = {}
-    print(f"\n{args.env}, {args.algo}, {args.steps:,} steps, 2x{args.hidden}, wall {wall:.0f}s")
-    print(f"{'opponent':<10}{'untrained W:T:L %':>22}{'trained W:T:L %':>22}{'return':>9}")
-    for name, opp in opponents.items():
-        before = evaluation.evaluate_against(args.env, agent.actor, untrained, opp, args.games)
-        after = evaluation.evaluate_against(args.env, agent.actor, agent.params, opp, args.games)
-        b, a = before.wtl(), after.wtl()
-        ret = float(after.ego_return.mean())
+    hidden = "x".join(map(str, cfg.ppo.hidden))
+    took = "" if wall is None else f", wall {wall:.0f}s"
+    print(f"\n{cfg.env}, {cfg.algo}, {cfg.steps:,} steps, {hidden}{took}")
 
-        def fmt(x):
-            return ":".join(f"{100 * v:.0f}" for v in x)
+    def fmt(x):
+        return ":".join(f"{100 * v:.0f}" for v in x)
 
-        print(f"{name:<10}{fmt(b):>22}{fmt(a):>22}{ret:>9.3f}")
-        tag = f"{args.algo}_{args.env}_{args.steps // 1000}k_vs_{name}"
-        for k, v in zip(("win", "tie", "loss"), a, strict=True):
-            results[f"{tag}_{k}_rate"] = round(v, 4)
-        results[f"{tag}_untrained_win_rate"] = round(b[0], 4)
-        results[f"{tag}_mean_return"] = round(ret, 4)
-    results[f"{args.algo}_{args.env}_{args.steps // 1000}k_wall_s"] = round(wall, 1)
+    def pct(x):
+        return "-" if x is None else f"{100 * x:.0f}"
+
+    tag0 = f"{cfg.algo}_{cfg.env}_{cfg.steps // 1000}k"
+    games = [("", env_options)]
+    if env_options and args.eval_default_game:
+        games.append(("_default_game", {}))
+    make = envs_jax.make
+    for suffix, options in games:
+        envs_jax.make = make if options else _UNPATCHED_MAKE
+        max_steps = envs_jax.make(cfg.env).spec.max_steps
+        print(f"game options: {options or 'defaults'} (episode {max_steps} agent steps)")
+        print(
+            f"{'opponent':<10}{'untrained W:T:L %':>20}{'crash %':>9}{'return':>9}"
+            f"{'trained W:T:L %':>20}{'crash %':>9}{'return':>9}"
+        )
+        for name, opp in opponents.items():
+            before = evaluation.evaluate_against(cfg.env, agent.actor, untrained, opp, args.games)
+            after = evaluation.evaluate_against(cfg.env, agent.actor, agent.params, opp, args.games)
+            b, a = before.wtl(), after.wtl()
+            ret_b, ret = float(before.ego_return.mean()), float(after.ego_return.mean())
+            cb, ca = before.crash_rate(), after.crash_rate()
+            print(
+                f"{name:<10}{fmt(b):>20}{pct(cb):>9}{ret_b:>9.2f}{fmt(a):>20}{pct(ca):>9}{ret:>9.2f}"
+            )
+            tag = f"{tag0}{suffix}_vs_{name}"
+            for k, v in zip(("win", "tie", "loss"), a, strict=True):
+                results[f"{tag}_{k}_rate"] = round(v, 4)
+            for k, v in zip(("win", "tie", "loss"), b, strict=True):
+                results[f"{tag}_untrained_{k}_rate"] = round(v, 4)
+            results[f"{tag}_mean_return"] = round(ret, 4)
+            results[f"{tag}_untrained_mean_return"] = round(ret_b, 4)
+            if ca is not None:
+                results[f"{tag}_crash_rate"] = round(ca, 4)
+                results[f"{tag}_untrained_crash_rate"] = round(cb, 4)
+    envs_jax.make = make
+    cur = curriculum_summary(run_dir)
+    print(f"curriculum ({cur['num_epochs']} epochs): W:T:L %, mean return")
+    for part in ("early", "late"):
+        c = cur[part]
+        wtl = (c["win_rate"], c["tie_rate"], c["loss_rate"])
+        print(f"  {part:<6} epochs {c['epochs']:<10}{fmt(wtl):>12}{c['mean_return']:>9.2f}")
+        for f in ("win_rate", "tie_rate", "loss_rate", "mean_return"):
+            results[f"{tag0}_curriculum_{part}_{f}"] = round(c[f], 4)
+    if wall is not None:
+        results[f"{tag0}_wall_s"] = round(wall, 1)
     print(json.dumps(results))
 
 

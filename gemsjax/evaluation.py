@@ -24,6 +24,12 @@ Policy = Callable[[jax.Array, jax.Array], jax.Array]
 class MatchResult(NamedTuple):
     outcome: jax.Array  # [G] ego outcome per game: +1, 0, -1
     ego_return: jax.Array  # [G] the ego side's return (mean over its agents)
+    ego_crashed: jax.Array | None = None  # [G] an ego agent crashed (games whose
+    # info has "crashed", ACM); None for the others
+
+    def crash_rate(self) -> float | None:
+        """Share of games in which the ego side crashed (None: not recorded)."""
+        return None if self.ego_crashed is None else float(np.asarray(self.ego_crashed).mean())
 
     def wtl(self) -> tuple[float, float, float]:
         o = np.asarray(self.outcome)
@@ -47,9 +53,10 @@ def play(env, ego: Policy, opponent: Policy, psi: jax.Array, key: jax.Array) -> 
     ego_seats = jax.nn.one_hot(ego_idx, N) * ego_valid[..., None]
     opp_seats = jax.nn.one_hot(opp_idx, N) * opp_valid[..., None]
     w = ego_valid.astype(jnp.float32)
+    has_crash = []  # set while scan traces body: does the game's info have "crashed"?
 
     def body(carry, k):
-        state, obs, finished, outcome, ret = carry
+        state, obs, finished, outcome, ret, crashed = carry
         k_e, k_o, k_s = jax.random.split(k, 3)
         o = obs[:, None]  # [G, 1, N, D] for _take_agents
         a_e = jnp.clip(ego(_take_agents(o, ego_idx)[:, 0], k_e), -1.0, 1.0)
@@ -62,12 +69,16 @@ def play(env, ego: Policy, opponent: Policy, psi: jax.Array, key: jax.Array) -> 
         r = (_take_agents(reward[:, None], ego_idx)[:, 0] * w).sum(-1) / w.sum(-1)
         ret = ret + jnp.where(live, r, 0.0)
         outcome = jnp.where(live & done, info["outcome"], outcome)
-        return (state, obs, finished | done, outcome, ret), None
+        if "crashed" in info:
+            has_crash.append(True)
+            c = (_take_agents(info["crashed"][:, None], ego_idx)[:, 0] & ego_valid).any(-1)
+            crashed = jnp.where(live & done, c, crashed)
+        return (state, obs, finished | done, outcome, ret, crashed), None
 
-    init = (state, obs, jnp.zeros(G, bool), jnp.zeros(G), jnp.zeros(G))
+    init = (state, obs, jnp.zeros(G, bool), jnp.zeros(G), jnp.zeros(G), jnp.zeros(G, bool))
     keys = jax.random.split(k_run, spec.max_steps)
-    (_, _, _, outcome, ret), _ = jax.lax.scan(body, init, keys)
-    return MatchResult(outcome, ret)
+    (_, _, _, outcome, ret, crashed), _ = jax.lax.scan(body, init, keys)
+    return MatchResult(outcome, ret, crashed if has_crash else None)
 
 
 def actor_policy(actor, params, deterministic: bool = True) -> Policy:
