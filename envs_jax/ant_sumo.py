@@ -90,8 +90,10 @@ paper tuned Ant's hyperparameters against (C.1).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
+import io
 import os
 
 import jax
@@ -99,7 +101,11 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
-from mujoco import mjx
+
+# mujoco.mjx prints "Failed to import warp" when the optional Warp backend is not
+# installed; MJX's JAX backend is what this game uses, so keep stdout clean.
+with contextlib.redirect_stdout(io.StringIO()):
+    from mujoco import mjx
 
 from envs_jax.base import Env, EnvSpec, Gene, side_outcome
 
