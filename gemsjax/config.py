@@ -99,7 +99,8 @@ class TrainConfig:
     """A training run: the game, the curriculum method, the budget and the learner."""
 
     env: str = "pong"
-    """Game: pong, volley or simple_adversary (envs_jax.registered())."""
+    """Game: pong, volley, simple_adversary, ant_sumo (MuJoCo MJX) or acm (JSBSim
+    through a host callback); envs_jax.registered()."""
     algo: str = "gems"
     """Curriculum: gems; the paper's baselines fsp, psro, gc_fsp, spdl_fsp, maestro;
     GEMS's ablations gems_noregret, gems_nogenetic, gems_nocrossover, gems_nogenopt,
