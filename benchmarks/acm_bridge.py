@@ -32,6 +32,7 @@ noisy). Last line: one flat JSON object.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -138,10 +139,8 @@ def plain_loop(host, psi, actions, done, dt: float, spa: int, barrier=None):
             if done[t, b]:
                 start(b)
     elapsed = time.perf_counter() - t0
-    try:
+    with contextlib.suppress(OSError):
         os.unlink(path)
-    except OSError:
-        pass
     return elapsed
 
 

@@ -15,19 +15,15 @@ metrics.jsonl), then one flat JSON object on the last line. The run folder is ke
 (``--out``); ``--run`` evaluates a finished one again without training.
 
 ``--env-option KEY=VALUE`` sets a configuration field of the game (e.g. ACM's
-``max_time``) for training and evaluation alike. TrainConfig has no field for game
-options, so this script makes ``envs_jax.make`` apply them in its own process and
-writes them to ``env_options.json`` in the run folder; the run's config.json does
-not know them. To load the run elsewhere, call ``use_env_options`` with them first:
-``load_agent`` checks the saved epoch length against the game's episode (a run
-with ACM's ``max_time=60`` fails that check against the default 300 s game); the
-loaded actor can then play any game length.
+``max_time``): it becomes the run's ``env_options`` (``train.py --env-options``),
+saved in its config.json, so training, ``load_agent`` and this evaluation all play
+that game; ``--eval-default-game`` also plays the trained actor in the game's
+default configuration.
 """
 
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import time
 from pathlib import Path
@@ -38,32 +34,8 @@ import numpy as np
 import envs_jax
 from gemsjax import checkpoint as ckpt
 from gemsjax import evaluation, load_agent, trainer
-from gemsjax.config import PPOConfig, TrainConfig, resolve
+from gemsjax.config import PPOConfig, TrainConfig, make_env, resolve
 from gemsjax.run import train
-
-_UNPATCHED_MAKE = envs_jax.make
-
-
-def use_env_options(name: str, options: dict) -> None:
-    """Make ``envs_jax.make(name)`` give the game with ``options`` set, in this
-    process (the trainer and the evaluation both make their game by name)."""
-    if not options:
-        return
-    envs_jax.make(name, **options)  # unknown options fail here, clearly
-    make = envs_jax.make
-
-    def make_with_options(n, **overrides):
-        return make(n, **({**options, **overrides} if n == name else overrides))
-
-    envs_jax.make = make_with_options
-
-
-def _option(text: str):
-    key, _, value = text.partition("=")
-    try:
-        return key, ast.literal_eval(value)
-    except (ValueError, SyntaxError):
-        return key, value
 
 
 def curriculum_summary(run_dir, frac: float = 0.1) -> dict:
@@ -106,7 +78,7 @@ def main(argv=None):
     ap.add_argument(
         "--run",
         default=None,
-        help="evaluate this finished run (its config.json, env_options.json) instead of "
+        help="evaluate this finished run (its config.json) instead of "
         "training one; the training flags are then ignored",
     )
     ap.add_argument(
@@ -118,16 +90,12 @@ def main(argv=None):
     wall = None
     if args.run:
         run_dir = Path(args.run)
-        opt_file = run_dir / "env_options.json"
-        env_options = json.loads(opt_file.read_text()) if opt_file.exists() else {}
         cfg = ckpt.load_config(run_dir)
-        use_env_options(cfg.env, env_options)
     else:
         out = args.out or f"runs/learning-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}"
-        env_options = dict(_option(o) for o in args.env_option)
-        use_env_options(args.env, env_options)
         cfg = TrainConfig(
             env=args.env,
+            env_options=tuple(args.env_option),
             algo=args.algo,
             steps=args.steps,
             seed=args.seed,
@@ -145,8 +113,6 @@ def main(argv=None):
         t0 = time.perf_counter()
         run_dir = train(cfg)
         wall = time.perf_counter() - t0
-        if env_options:
-            (Path(run_dir) / "env_options.json").write_text(json.dumps(env_options) + "\n")
     cfg = resolve(cfg)
     agent = load_agent(run_dir)
     learner = trainer.make_learner(cfg)
@@ -168,21 +134,19 @@ def main(argv=None):
         return "-" if x is None else f"{100 * x:.0f}"
 
     tag0 = f"{cfg.algo}_{cfg.env}_{cfg.steps // 1000}k"
-    games = [("", env_options)]
-    if env_options and args.eval_default_game:
-        games.append(("_default_game", {}))
-    make = envs_jax.make
-    for suffix, options in games:
-        envs_jax.make = make if options else _UNPATCHED_MAKE
-        max_steps = envs_jax.make(cfg.env).spec.max_steps
-        print(f"game options: {options or 'defaults'} (episode {max_steps} agent steps)")
+    games = [("", make_env(cfg))]
+    if cfg.env_options and args.eval_default_game:
+        games.append(("_default_game", envs_jax.make(cfg.env)))
+    for suffix, game in games:
+        options = list(cfg.env_options) if game is games[0][1] else []
+        print(f"game options: {options or 'defaults'} (episode {game.spec.max_steps} agent steps)")
         print(
             f"{'opponent':<10}{'untrained W:T:L %':>20}{'crash %':>9}{'return':>9}"
             f"{'trained W:T:L %':>20}{'crash %':>9}{'return':>9}"
         )
         for name, opp in opponents.items():
-            before = evaluation.evaluate_against(cfg.env, agent.actor, untrained, opp, args.games)
-            after = evaluation.evaluate_against(cfg.env, agent.actor, agent.params, opp, args.games)
+            before = evaluation.evaluate_against(game, agent.actor, untrained, opp, args.games)
+            after = evaluation.evaluate_against(game, agent.actor, agent.params, opp, args.games)
             b, a = before.wtl(), after.wtl()
             ret_b, ret = float(before.ego_return.mean()), float(after.ego_return.mean())
             cb, ca = before.crash_rate(), after.crash_rate()
@@ -199,7 +163,6 @@ def main(argv=None):
             if ca is not None:
                 results[f"{tag}_crash_rate"] = round(ca, 4)
                 results[f"{tag}_untrained_crash_rate"] = round(cb, 4)
-    envs_jax.make = make
     cur = curriculum_summary(run_dir)
     print(f"curriculum ({cur['num_epochs']} epochs): W:T:L %, mean return")
     for part in ("early", "late"):

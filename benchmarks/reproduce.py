@@ -3,6 +3,7 @@
     python benchmarks/reproduce.py --env pong                 # paper budget, 3 seeds
     python benchmarks/reproduce.py --env volley --seeds 5 --ablations
     python benchmarks/reproduce.py --env pong --steps 500000 --out runs/repro-small
+    python benchmarks/reproduce.py --env ant_sumo --methods fsp gems --seeds 2 --steps 2500000
 
 Trains every method of the paper (FSP, PSRO, GC+FSP, SPDL+FSP, MAESTRO, GEMS;
 ``--ablations`` adds GEMS's six ablations) with the same trainer and PPO, the
@@ -57,6 +58,22 @@ PAPER_TABLE1 = {
         "spdl_fsp": (47, 24, 28),
         "maestro": (42, 6, 52),
         "gems": (48, 24, 28),
+    },
+    "acm": {
+        "fsp": (37, 49, 14),
+        "psro": (35, 51, 14),
+        "gc_fsp": (23, 34, 43),
+        "spdl_fsp": (28, 43, 29),
+        "maestro": (10, 23, 67),
+        "gems": (41, 52, 8),
+    },
+    "ant_sumo": {
+        "fsp": (38, 28, 34),
+        "psro": (37, 21, 42),
+        "gc_fsp": (36, 24, 39),
+        "spdl_fsp": (37, 21, 42),
+        "maestro": (34, 22, 43),
+        "gems": (44, 36, 21),
     },
     "simple_adversary": {
         "fsp": (50, 0, 50),

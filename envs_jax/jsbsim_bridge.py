@@ -50,6 +50,7 @@ since a host simulator cannot branch.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import math
 import os
 import pickle
@@ -448,10 +449,8 @@ class Game:
     def close(self):
         self.slots.clear()
         self.spares.clear()
-        try:
+        with contextlib.suppress(OSError):  # already swept by another pool
             os.unlink(self.ic_path)
-        except OSError:
-            pass
 
     # -- ops ---------------------------------------------------------------------
     def reset(self, cfg, slots, eps, psi):
@@ -634,13 +633,11 @@ def _sweep_ic_files() -> None:
             continue
         try:
             os.kill(int(parts[2]), 0)
-        except ProcessLookupError:
-            try:
+        except ProcessLookupError:  # its process is gone: the file is stale
+            with contextlib.suppress(OSError):
                 os.unlink(os.path.join(d, name))
-            except OSError:
-                pass
-        except OSError:
-            pass
+        except OSError:  # alive but not ours (EPERM): leave it
+            continue
 
 
 # -- worker process ------------------------------------------------------------------
@@ -718,7 +715,8 @@ class _LocalGame:
 
 
 class WorkerDied(Exception):
-    pass
+    """A worker process stopped answering (exited, was killed, or timed out); the
+    pool restarts it and ends the episodes it held."""
 
 
 class _Worker:
@@ -759,18 +757,12 @@ class _Worker:
 
     def stop(self, kill: bool = False) -> None:
         if not kill:
-            try:
+            with contextlib.suppress(WorkerDied):  # already gone: nothing to ask
                 self.send("quit")
-            except WorkerDied:
-                pass
-        try:
+        with contextlib.suppress(OSError):
             self.conn.close()
-        except OSError:
-            pass
-        try:
+        with contextlib.suppress(subprocess.TimeoutExpired):  # killed just below
             self.proc.wait(timeout=0 if kill else 5)
-        except subprocess.TimeoutExpired:
-            pass
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()

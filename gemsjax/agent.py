@@ -9,7 +9,7 @@ import jax.numpy as jnp
 
 import envs_jax
 from gemsjax import checkpoint as ckpt
-from gemsjax.config import resolve
+from gemsjax.config import make_env, resolve
 from gemsjax.networks import Actor
 
 
@@ -49,11 +49,11 @@ class Agent:
 def make_actor(cfg) -> Actor:
     """The actor module of a resolved configuration."""
     p = cfg.ppo
-    return Actor(envs_jax.make(cfg.env).spec.act_dim, p.hidden, p.activation, p.init_log_std)
+    return Actor(make_env(cfg).spec.act_dim, p.hidden, p.activation, p.init_log_std)
 
 
 def _stack_template(cfg):
-    spec = envs_jax.make(cfg.env).spec
+    spec = make_env(cfg).spec
     one = make_actor(cfg).init(jax.random.PRNGKey(0), jnp.zeros((1, spec.obs_dim)))
     return jax.tree.map(lambda x: jnp.zeros((cfg.num_seeds,) + x.shape, x.dtype), one)
 

@@ -7,6 +7,7 @@ where it gives them; ``None`` means "the game's default", filled in by
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import json
 import math
@@ -101,6 +102,10 @@ class TrainConfig:
     env: str = "pong"
     """Game: pong, volley, simple_adversary, ant_sumo (MuJoCo MJX) or acm (JSBSim
     through a host callback); envs_jax.registered()."""
+    env_options: tuple[str, ...] = ()
+    """Configuration fields of the game as KEY=VALUE, e.g. max_time=60 for ACM
+    (envs_jax.make(env, KEY=VALUE, ...); values read as Python literals, else as
+    text). Saved with the run, so evaluation plays the same game."""
     algo: str = "gems"
     """Curriculum: gems; the paper's baselines fsp, psro, gc_fsp, spdl_fsp, maestro;
     GEMS's ablations gems_noregret, gems_nogenetic, gems_nocrossover, gems_nogenopt,
@@ -182,11 +187,33 @@ class TrainConfig:
         if ppo.get("hidden") is not None:
             ppo["hidden"] = tuple(ppo["hidden"])
         baselines = dict(d.pop("baselines", {}))
+        if "env_options" in d:
+            d["env_options"] = tuple(d["env_options"])
         known = {f.name for f in dataclasses.fields(TrainConfig)}
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"unknown configuration field(s): {sorted(unknown)}")
         return TrainConfig(**d, ppo=PPOConfig(**ppo), baselines=BaselineConfig(**baselines))
+
+
+def env_kwargs(config: TrainConfig) -> dict[str, Any]:
+    """``config.env_options`` as keyword arguments of ``envs_jax.make``."""
+    out: dict[str, Any] = {}
+    for item in config.env_options:
+        key, sep, text = str(item).partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--env-options wants KEY=VALUE items, got {item!r}")
+        try:
+            value = ast.literal_eval(text.strip())
+        except (ValueError, SyntaxError):
+            value = text.strip()
+        out[key.strip()] = value
+    return out
+
+
+def make_env(config: TrainConfig) -> envs_jax.Env:
+    """The game of a run: ``config.env`` with ``config.env_options``."""
+    return envs_jax.make(config.env, **env_kwargs(config))
 
 
 # Interim evaluation interval (paper 4.3): every 5e5 env steps, 2.5e5 for SimpleAdversary.
@@ -231,7 +258,10 @@ def resolve(config: TrainConfig) -> TrainConfig:
             f"unknown algorithm {config.algo!r}; known: {', '.join(curricula.registered())}"
         )
     game = GAME_DEFAULTS.get(config.env, GAME_DEFAULTS["pong"])
-    spec = envs_jax.make(config.env).spec
+    try:
+        spec = make_env(config).spec
+    except (TypeError, ValueError) as e:  # unknown option, or a value of the wrong kind
+        raise ValueError(f"--env-options: {e}") from None
     rollout_len = config.rollout_len or min(game["rollout_len"], spec.max_steps)
     ppo = dataclasses.replace(
         config.ppo,
@@ -253,6 +283,7 @@ def resolve(config: TrainConfig) -> TrainConfig:
     )
     cfg = dataclasses.replace(
         config,
+        env_options=tuple(config.env_options),
         scenarios=scenarios,
         baselines=baselines,
         rollout_len=rollout_len,

@@ -72,7 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--include-scripted",
         action="store_true",
-        help="add the game's scripted player and a uniform random player as reference agents",
+        help="add the game's scripted player, a uniform random player and a zero-action "
+        "player as reference agents",
     )
     p.add_argument(
         "--no-self-matches",
@@ -124,7 +125,9 @@ def main(argv: list[str] | None = None) -> int:
                     "using its last checkpoint",
                     file=sys.stderr,
                 )
-        n_agents = sum(len(r.seeds) for r in runs) + (2 if args.include_scripted else 0)
+        n_agents = sum(len(r.seeds) for r in runs) + (
+            len(rrmod.REFERENCES) if args.include_scripted else 0
+        )
         log(
             f"[{runs[0].env}] round robin of {n_agents} agents "
             f"({', '.join(f'{r.label} x{len(r.seeds)}' for r in runs)}), {args.games} games a pair"

@@ -113,6 +113,16 @@ def random_policy(act_dim: int) -> Policy:
     return policy
 
 
+def zero_policy(act_dim: int) -> Policy:
+    """The player that never acts (all controls 0): a standing Pong paddle, a limp
+    ant (its motors off), the No-OP opponent of the paper's ablation (5.3)."""
+
+    def policy(obs, key):
+        return jnp.zeros(obs.shape[:-1] + (act_dim,), jnp.float32)
+
+    return policy
+
+
 def scripted_policy(env_name: str) -> Policy:
     """The game's hand-written player (``scripted_action`` in its module): ball
     tracking for Pong and Volley, goal seeking for SimpleAdversary."""
@@ -122,11 +132,17 @@ def scripted_policy(env_name: str) -> Policy:
 
 
 def evaluate_against(
-    env_name: str, actor, params, opponent: Policy, num_games: int = 200, seed: int = 0
+    env: str | envs_jax.Env,
+    actor,
+    params,
+    opponent: Policy,
+    num_games: int = 200,
+    seed: int = 0,
 ) -> MatchResult:
     """The actor (deterministic) against ``opponent`` over ``num_games`` random
-    scenarios, sides balanced."""
-    env = envs_jax.make(env_name)
+    scenarios, sides balanced. ``env``: a game's name (default configuration) or
+    a game object (e.g. ``config.make_env(run_config)``)."""
+    env = envs_jax.make(env) if isinstance(env, str) else env
     key = jax.random.PRNGKey(seed)
     psi = balanced_psi(env.spec, key, num_games)
     run = jax.jit(lambda p, psi, k: play(env, actor_policy(actor, p), opponent, psi, k))

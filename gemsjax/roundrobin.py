@@ -22,8 +22,9 @@ one ``[A, ...]`` parameter pytree; one jitted call vmaps
 :func:`gemsjax.evaluation.play` over a chunk of agent pairs (each pair's actors
 gathered from the stack), every pair playing all its games; chunks hold at most
 ``max_games_per_call`` games and are padded to one shape (one compilation).
-Scripted and random reference players (``include_scripted``) ride in the same
-call: a per-pair kind selects the actor's, the scripted or the random action.
+Scripted, random and zero-action reference players (``include_scripted``) ride in
+the same call: a per-pair kind selects the actor's, the scripted, the random or the
+zero action.
 """
 
 from __future__ import annotations
@@ -46,12 +47,13 @@ import envs_jax
 from gemsjax import checkpoint as ckpt
 from gemsjax import evaluation
 from gemsjax.agent import load_actor_stack, load_snapshot_stack
-from gemsjax.config import TrainConfig, resolve
+from gemsjax.config import TrainConfig, make_env, resolve
 from gemsjax.networks import Actor
 
-ACTOR, SCRIPTED, RANDOM = 0, 1, 2
-"""Kinds of agent: a trained actor, the game's scripted player, uniform noise."""
-REFERENCES = {"scripted": SCRIPTED, "random": RANDOM}
+ACTOR, SCRIPTED, RANDOM, ZERO = 0, 1, 2, 3
+"""Kinds of agent: a trained actor, the game's scripted player, uniform noise, the
+player whose controls are all 0 (issue 7's zero-action ant; the No-OP of 5.3)."""
+REFERENCES = {"scripted": SCRIPTED, "random": RANDOM, "zero": ZERO}
 """Labels of the reference agents that ``include_scripted`` adds."""
 DEFAULT_MAX_GAMES_PER_CALL = 65_536
 
@@ -72,6 +74,10 @@ class Run:
     @property
     def env(self) -> str:
         return self.config.env
+
+    @property
+    def env_options(self) -> tuple[str, ...]:
+        return tuple(self.config.env_options)
 
     @property
     def algo(self) -> str:
@@ -129,11 +135,16 @@ def load_runs(
         except ValueError as e:
             raise ckpt.RunError(f"{path}: unusable run configuration ({e})") from None
         if first_env is None:
-            first_env = (cfg.env, path)
+            first_env = (cfg.env, path, cfg.env_options)
         elif cfg.env != first_env[0]:
             raise ckpt.RunError(
                 f"{path}: a {cfg.env} run, but {first_env[1]} is a {first_env[0]} run; "
                 "a round robin needs runs of one game"
+            )
+        elif cfg.env_options != first_env[2]:
+            raise ckpt.RunError(
+                f"{path}: game options {list(cfg.env_options)}, but {first_env[1]} has "
+                f"{list(first_env[2])}; a round robin needs runs of one game"
             )
         params, source = _load_params(path, cfg)
         loaded.append((label, path, cfg, params, source))
@@ -166,7 +177,7 @@ class AgentRef:
     """One player of the round robin: a seed of a run, or a reference player."""
 
     method: str
-    kind: int  # ACTOR, SCRIPTED or RANDOM
+    kind: int  # ACTOR, SCRIPTED, RANDOM or ZERO
     seed: int | None = None  # the training seed (None for references)
     run: int | None = None  # index into RoundRobin.runs
     seed_index: int | None = None  # index into that run's seeds (load_agent's)
@@ -196,7 +207,8 @@ def scenarios(spec, games: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, 
 
 
 def _mixed_policy(actor, params, kind, scripted, act_dim, deterministic) -> evaluation.Policy:
-    """One pair's player: the actor, the scripted player or noise, chosen by ``kind``."""
+    """One pair's player: the actor, the scripted player, noise or zeros, chosen by
+    ``kind``."""
     nn = evaluation.actor_policy(actor, params, deterministic)
     noise = evaluation.random_policy(act_dim)
 
@@ -204,14 +216,17 @@ def _mixed_policy(actor, params, kind, scripted, act_dim, deterministic) -> eval
         a = nn(obs, key)
         s = scripted(obs, key) if scripted is not None else jnp.zeros_like(a)
         r = noise(obs, key)
-        return jnp.where(kind == ACTOR, a, jnp.where(kind == SCRIPTED, s, r))
+        ref = jnp.where(kind == SCRIPTED, s, jnp.where(kind == RANDOM, r, jnp.zeros_like(a)))
+        return jnp.where(kind == ACTOR, a, ref)
 
     return policy
 
 
 @functools.lru_cache(maxsize=32)
-def _match_fn(env_name: str, arch_e: tuple, arch_o: tuple, deterministic: bool) -> Callable:
-    env = envs_jax.make(env_name)
+def _match_fn(
+    env_name: str, env_options: tuple, arch_e: tuple, arch_o: tuple, deterministic: bool
+) -> Callable:
+    env = make_env(TrainConfig(env=env_name, env_options=env_options))
     act_dim = env.spec.act_dim
     actor_e, actor_o = _actor(env_name, arch_e), _actor(env_name, arch_o)
     try:
@@ -345,8 +360,8 @@ def round_robin(
     """Play the round robin between every seed of ``runs`` (run folders, loaded
     :class:`Run` objects, or ``label=path``); see the module docstring for the
     games. ``deterministic``: actors play their mean (else a Gaussian sample).
-    ``include_scripted``: add the game's scripted player and a uniform random
-    player as reference agents. ``self_matches``: also play each agent against
+    ``include_scripted``: add the game's scripted player, a uniform random player
+    and a zero-action player as reference agents. ``self_matches``: also play each agent against
     itself (a method's diagonal entry then exists even with one seed)."""
     if max_games_per_call < 1:
         raise ValueError(f"max_games_per_call must be >= 1, got {max_games_per_call}")
@@ -354,14 +369,14 @@ def round_robin(
         raise ckpt.RunError("no run folders given")
     if all(isinstance(r, Run) for r in runs):
         runs = list(runs)
-        envs = {r.env for r in runs}
+        envs = {(r.env, r.env_options) for r in runs}
         if len(envs) > 1:
             raise ckpt.RunError(f"runs of several games ({sorted(envs)}); use one game")
         _check_unique([r.label for r in runs], [r.path for r in runs])
     else:
         runs = load_runs([r if not isinstance(r, Run) else (r.label, r.path) for r in runs])
-    env_name = runs[0].env
-    spec = envs_jax.make(env_name).spec
+    env_name, env_options = runs[0].env, runs[0].env_options
+    spec = make_env(runs[0].config).spec
     psi, psi_m, key = scenarios(spec, games, seed)
 
     # Agents and the parameter stacks, one per network shape.
@@ -407,7 +422,7 @@ def round_robin(
         by_groups.setdefault((agents[a].group, agents[b].group), []).append((a, b))
     psi_j, psi_mj = jnp.asarray(psi), jnp.asarray(psi_m)
     for (g_e, g_o), group_pairs in by_groups.items():
-        fn = _match_fn(env_name, archs[g_e], archs[g_o], deterministic)
+        fn = _match_fn(env_name, env_options, archs[g_e], archs[g_o], deterministic)
         size = min(per_call, len(group_pairs))
         for start in range(0, len(group_pairs), size):
             chunk = group_pairs[start : start + size]

@@ -27,9 +27,8 @@ from flax import struct
 
 import envs_jax
 from gemsjax import genopt, library, parallel, ppo
-from gemsjax.config import TrainConfig
+from gemsjax.config import TrainConfig, make_env
 from gemsjax.curricula.base import Curriculum, EpochResults, Tools
-from gemsjax.curricula.gems import with_genopt_grad
 from gemsjax.networks import Actor, Critic, sample_action
 
 
@@ -83,13 +82,12 @@ def make_learner(config: TrainConfig, curriculum: Curriculum | None = None, mesh
     :func:`gemsjax.parallel.make_mesh`) spreads the program over devices."""
     from gemsjax import curricula
 
-    base_env = envs_jax.make(config.env)
+    base_env = make_env(config)
     spec = base_env.spec
     p = config.ppo
     actor = Actor(spec.act_dim, p.hidden, p.activation, p.init_log_std)
     critic = Critic(p.hidden, p.activation)
     cur = curriculum or curricula.make(config.algo, config, Tools(base_env, actor))
-    cur = with_genopt_grad(cur, config, actor)  # --genopt-grad-steps; unchanged when 0
     how = parallel.placement(mesh, config.num_seeds, config.scenarios)
     return Learner(
         config, envs_jax.AutoReset(base_env), cur, actor, critic, ppo.make_optimizer(p), mesh, how

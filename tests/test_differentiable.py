@@ -14,11 +14,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import envs_jax
 import train as train_cli
+from gemsjax import curricula, genetic, genome, library
 from gemsjax import differentiable as D
-from gemsjax import genetic, genome, library
 from gemsjax.config import PPOConfig, TrainConfig, resolve
-from gemsjax.curricula.base import EpochResults
+from gemsjax.curricula.base import EpochResults, Tools
 from gemsjax.curricula.gems import GEMS, GradState, with_genopt_grad
 from gemsjax.networks import Actor
 
@@ -212,6 +213,12 @@ def test_gems_hook_off_is_plain_gems_on_refines_tables():
         np.testing.assert_array_equal(getattr(a, name), getattr(b.population, name))
     assert not np.allclose(a.genopt_action, b.population.genopt_action)
     assert int(on.extra_steps(b)) == 2 * 6 * 300 and int(plain.extra_steps(a)) == 0
+    # The registry applies the switch to GEMS (what make_learner builds), not to FSP.
+    tools = Tools(envs_jax.make("pong"), actor)
+    assert curricula.make("gems", cfg, tools).genopt_grad is None
+    cfg2 = resolve(dataclasses.replace(TINY, genopt_grad_steps=2))
+    assert curricula.make("gems", cfg2, tools).genopt_grad.steps == 2
+    assert curricula.make("gems_novic", cfg2, tools).genopt_grad.steps == 2
 
 
 @pytest.mark.parametrize(

@@ -49,6 +49,8 @@ def rr(runs):
 def _reference(agent_ref):
     if agent_ref.kind == rrmod.SCRIPTED:
         return evaluation.scripted_policy("pong")
+    if agent_ref.kind == rrmod.ZERO:
+        return evaluation.zero_policy(1)
     return evaluation.random_policy(1)
 
 
@@ -56,6 +58,7 @@ def test_vectorised_matches_a_loop_over_pairs(rr, runs):
     assert [a.method for a in rr.agents] == ["gems"] * 2 + ["fsp"] * 2 + ["selfplay"] * 2 + [
         "scripted",
         "random",
+        "zero",
     ]
     env = envs_jax.make("pong")
     loaded = {(r, s): load_agent(path, s) for r, path in enumerate(runs) for s in range(2)}
@@ -78,8 +81,8 @@ def test_vectorised_matches_a_loop_over_pairs(rr, runs):
     for a in nn:
         for b in nn:
             check(a, b, nn_vs_nn(params(a), params(b), rr.psi_for(a, b), rr.key))
-    # Reference players: the scripted tracker (6) and the random player (7).
-    for a, b in [(6, 0), (3, 6), (7, 6), (6, 7), (7, 7)]:
+    # Reference players: the scripted tracker (6), the random player (7), zeros (8).
+    for a, b in [(6, 0), (3, 6), (7, 6), (6, 7), (7, 7), (8, 0), (2, 8), (8, 6), (7, 8)]:
         e = _reference(rr.agents[a]) if a >= 6 else evaluation.actor_policy(actor, params(a))
         o = _reference(rr.agents[b]) if b >= 6 else evaluation.actor_policy(actor, params(b))
         check(
@@ -200,7 +203,7 @@ def test_cli_writes_tables_and_plots(runs, tmp_path, capsys):
     for name in ("heatmap.png", "curves.png", "interim.png"):
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
     rows = (out / "table1.csv").read_text().splitlines()
-    assert rows[0].startswith("Method,") and len(rows) == 1 + 5
+    assert rows[0].startswith("Method,") and len(rows) == 1 + 3 + len(rrmod.REFERENCES)
 
 
 def test_interim_snapshots_and_round_robins(runs, rr, tmp_path):

@@ -8,9 +8,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tyro
 
 import train as train_cli
-from gemsjax import evaluation, load_agent, trainer
+from gemsjax import checkpoint, evaluation, load_agent, roundrobin, trainer
 from gemsjax.checkpoint import CHECKPOINT, RunError, atomic_write
 from gemsjax.config import PPOConfig, TrainConfig, resolve
 from gemsjax.run import TrainingDiverged, train
@@ -100,8 +101,6 @@ def _params(run_dir):
     learner = trainer.make_learner(
         resolve(TrainConfig.from_dict(json.loads((run_dir / "config.json").read_text())))
     )
-    from gemsjax import checkpoint
-
     cfg = checkpoint.load_config(run_dir)
     states = trainer.init_states(learner, range(cfg.num_seeds))
     return checkpoint.load_checkpoint(run_dir, resolve(cfg), states)
@@ -134,6 +133,8 @@ def test_resume_matches_uninterrupted_run(tmp_path):
         (dict(mutation_rate=1.5), "mutation-rate must be in"),
         (dict(rollout_len=10, rollouts_per_epoch=2), "shorter than"),
         (dict(ppo=PPOConfig(gamma=2.0)), "gamma"),
+        (dict(env_options=("speed=3",)), "unknown option"),
+        (dict(env_options=("max_steps",)), "KEY=VALUE"),
     ],
 )
 def test_bad_settings_fail_before_compiling(tmp_path, change, message):
@@ -161,6 +162,27 @@ def test_bad_resume_folders(tmp_path):
     atomic_write(run / CHECKPOINT, bytes(flipped))
     with pytest.raises(RunError, match="corrupt"):
         train(dataclasses.replace(SMALL, resume=str(run)))
+
+
+def test_game_options_travel_with_the_run(tmp_path):
+    """--env-options sets the game's fields for training and is saved, so what
+    loads the run plays the same game; a round robin refuses to mix games."""
+    short = dataclasses.replace(
+        SMALL, out=str(tmp_path / "short"), env_options=("max_steps=150",), steps=16 * 150
+    )
+    cfg = resolve(short)
+    assert cfg.rollouts_per_epoch == 2 and cfg.steps_per_epoch == 16 * 150  # 150-step games
+    run_dir = train(short)
+    saved = checkpoint.load_config(run_dir)
+    assert saved.env_options == ("max_steps=150",)
+    assert trainer.make_learner(resolve(saved)).env.spec.max_steps == 150
+    assert load_agent(run_dir).act(np.zeros((2, 6))).shape == (2, 1)
+    # The CLI spelling gives the same configuration.
+    parsed = tyro.cli(TrainConfig, args=["--env-options", "max_steps=150", "dense_weight=0.1"])
+    assert parsed.env_options == ("max_steps=150", "dense_weight=0.1")
+    default = train(dataclasses.replace(SMALL, out=str(tmp_path / "default"), steps=16 * 300))
+    with pytest.raises(RunError, match="game options"):
+        roundrobin.load_runs([run_dir, default])
 
 
 def test_cli_reports_errors_without_traceback(tmp_path, capsys):

@@ -23,10 +23,13 @@ def registered() -> list[str]:
 
 def make(name: str, config, tools: Tools) -> Curriculum:
     """Build method ``name`` for a resolved ``TrainConfig``; ``tools`` gives the game
-    and the actor module. A builder is ``(config, tools) -> Curriculum``."""
+    and the actor module. A builder is ``(config, tools) -> Curriculum``. A GEMS
+    curriculum gets ``--genopt-grad-steps`` here (unchanged when 0)."""
     if name not in _BUILDERS:
         raise ValueError(f"unknown algorithm {name!r}; known: {', '.join(registered())}")
-    return _BUILDERS[name](config, tools)
+    from gemsjax.curricula.gems import with_genopt_grad
+
+    return with_genopt_grad(_BUILDERS[name](config, tools), config, tools.actor)
 
 
 def genome_spec(config, tools: Tools):
