@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from gemsjax import roundrobin
-from gemsjax.checkpoint import AGENT, CHECKPOINT
+from gemsjax.checkpoint import AGENT, CHECKPOINT, CONFIG
 from gemsjax.config import PPOConfig, TrainConfig
 from gemsjax.run import train
 
@@ -99,6 +99,9 @@ def train_method(args, algo: str, run_dir: Path, log) -> float:
     if (run_dir / AGENT).is_file():
         log(f"{algo}: done already ({run_dir})")
         return 0.0
+    if run_dir.is_dir() and [p.name for p in run_dir.iterdir()] == [CONFIG]:
+        # Killed before its first checkpoint: nothing trained to keep; start it again.
+        (run_dir / CONFIG).unlink()
     t0 = time.perf_counter()
     hidden = (args.hidden, args.hidden) if args.hidden else None
     cfg = TrainConfig(
