@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# The GPU-machine measurements of docs/performance.md that need the most device
+# time, one part per argument, each logged to $OUT (default runs/gpu-suite):
+#
+#   benchmarks/gpu_suite.sh acm        # ACM bridge worker scaling on every core
+#   benchmarks/gpu_suite.sh batches    # GEMS Volley/SimpleAdversary 1024x16, ant_sumo 300x8
+#   benchmarks/gpu_suite.sh pong1      # one seed of GEMS Pong at 7e6, the paper's network
+#   benchmarks/gpu_suite.sh acm batches pong1
+#
+# Run from the repository root with the package importable (pip install -e . or
+# PYTHONPATH=$PWD). Each part prints its table and JSON line as its script does.
+set -uo pipefail
+out=${OUT:-runs/gpu-suite}
+cores=$(nproc)
+
+part_acm() {
+  local workers="0,1,2"
+  for w in 4 8 16 32 64; do [ "$w" -le "$cores" ] && workers="$workers,$w"; done
+  python benchmarks/acm_bridge.py --envs $((16 * cores)) --steps 30 --workers "$workers" --repeats 1
+}
+
+part_batches() {
+  python benchmarks/train_throughput.py --env volley --algos gems --sizes 1024x16 --hidden 256 --repeats 2
+  python benchmarks/train_throughput.py --env simple_adversary --algos gems --sizes 1024x16 --hidden 256 --repeats 2
+  python benchmarks/train_throughput.py --env ant_sumo --algos gems --sizes 300x8 --hidden 128 --repeats 2
+}
+
+part_pong1() {
+  # The issue-9 reach: a full 7e6-step GEMS Pong run with the paper's network in
+  # under 10 s of training after compilation (the "done:" line gives it).
+  python train.py --env pong --steps 7000000 --library-capacity 128 --epochs-per-chunk 20 \
+    --snapshot-every 0 --out "$out/pong1"
+}
+
+[ "$#" -ge 1 ] || { sed -n 2,10p "$0"; exit 2; }
+mkdir -p "$out"
+rc=0
+for part in "$@"; do
+  if ! declare -F "part_$part" >/dev/null; then
+    echo "unknown part: $part (acm, batches, pong1)" >&2
+    exit 2
+  fi
+  echo "== $part ($(date -u +%H:%M:%S), $cores cores)"
+  "part_$part" 2>&1 | tee "$out/$part.log" || rc=1
+done
+exit $rc
