@@ -134,11 +134,10 @@ def main(argv=None):
         return "-" if x is None else f"{100 * x:.0f}"
 
     tag0 = f"{cfg.algo}_{cfg.env}_{cfg.steps // 1000}k"
-    games = [("", make_env(cfg))]
+    games = [("", make_env(cfg), list(cfg.env_options))]
     if cfg.env_options and args.eval_default_game:
-        games.append(("_default_game", envs_jax.make(cfg.env)))
-    for suffix, game in games:
-        options = list(cfg.env_options) if game is games[0][1] else []
+        games.append(("_default_game", envs_jax.make(cfg.env), []))
+    for suffix, game, options in games:
         print(f"game options: {options or 'defaults'} (episode {game.spec.max_steps} agent steps)")
         print(
             f"{'opponent':<10}{'untrained W:T:L %':>20}{'crash %':>9}{'return':>9}"

@@ -202,7 +202,7 @@ def env_kwargs(config: TrainConfig) -> dict[str, Any]:
     for item in config.env_options:
         key, sep, text = str(item).partition("=")
         if not sep or not key.strip():
-            raise ValueError(f"--env-options wants KEY=VALUE items, got {item!r}")
+            raise ValueError(f"items are KEY=VALUE, got {item!r}")
         try:
             value = ast.literal_eval(text.strip())
         except (ValueError, SyntaxError):

@@ -134,7 +134,7 @@ def test_resume_matches_uninterrupted_run(tmp_path):
         (dict(rollout_len=10, rollouts_per_epoch=2), "shorter than"),
         (dict(ppo=PPOConfig(gamma=2.0)), "gamma"),
         (dict(env_options=("speed=3",)), "unknown option"),
-        (dict(env_options=("max_steps",)), "KEY=VALUE"),
+        (dict(env_options=("max_steps",)), "env-options: items are KEY=VALUE"),
     ],
 )
 def test_bad_settings_fail_before_compiling(tmp_path, change, message):
