@@ -9,28 +9,30 @@
 #
 # Run from the repository root with the package importable (pip install -e . or
 # PYTHONPATH=$PWD). Each part prints its table and JSON line as its script does.
+# PART_TIMEOUT=S stops each benchmark command after S seconds (default: none).
 set -uo pipefail
 out=${OUT:-runs/gpu-suite}
 cores=$(nproc)
+limit=${PART_TIMEOUT:-0}
 
 part_acm() {
   local workers="0,1,2"
   for w in 4 8 16 32 64; do [ "$w" -le "$cores" ] && workers="$workers,$w"; done
   # 32 envs a core, 60 agent steps, medians of 3: long enough that the 16-worker
   # setting is not timed on a handful of milliseconds.
-  python benchmarks/acm_bridge.py --envs $((32 * cores)) --steps 60 --workers "$workers" --repeats 3
+  timeout "$limit" python benchmarks/acm_bridge.py --envs $((32 * cores)) --steps 60 --workers "$workers" --repeats 3
 }
 
 part_batches() {
-  python benchmarks/train_throughput.py --env volley --algos gems --sizes 1024x16 --hidden 256 --repeats 2
-  python benchmarks/train_throughput.py --env simple_adversary --algos gems --sizes 1024x16 --hidden 256 --repeats 2
-  python benchmarks/train_throughput.py --env ant_sumo --algos gems --sizes 300x8 --hidden 128 --repeats 2
+  timeout "$limit" python benchmarks/train_throughput.py --env volley --algos gems --sizes 1024x16 --hidden 256 --repeats 2
+  timeout "$limit" python benchmarks/train_throughput.py --env simple_adversary --algos gems --sizes 1024x16 --hidden 256 --repeats 2
+  timeout "$limit" python benchmarks/train_throughput.py --env ant_sumo --algos gems --sizes 300x8 --hidden 128 --repeats 2
 }
 
 part_pong1() {
   # The issue-9 reach: a full 7e6-step GEMS Pong run with the paper's network in
   # under 10 s of training after compilation (the "done:" line gives it).
-  python train.py --env pong --steps 7000000 --library-capacity 128 --epochs-per-chunk 20 \
+  timeout "$limit" python train.py --env pong --steps 7000000 --library-capacity 128 --epochs-per-chunk 20 \
     --snapshot-every 0 --out "$out/pong1"
 }
 
