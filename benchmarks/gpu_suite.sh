@@ -18,9 +18,9 @@ limit=${PART_TIMEOUT:-0}
 part_acm() {
   local workers="0,1,2"
   for w in 4 8 16 32 64; do [ "$w" -le "$cores" ] && workers="$workers,$w"; done
-  # 32 envs a core, 60 agent steps, medians of 3: long enough that the 16-worker
-  # setting is not timed on a handful of milliseconds.
-  timeout "$limit" python benchmarks/acm_bridge.py --envs $((32 * cores)) --steps 60 --workers "$workers" --repeats 3
+  # 32 envs a core, medians of 3: enough work that the 16-worker setting is not
+  # timed on a handful of milliseconds.
+  timeout "$limit" python benchmarks/acm_bridge.py --envs $((32 * cores)) --steps 30 --workers "$workers" --repeats 3
 }
 
 part_batches() {
