@@ -151,6 +151,11 @@ class TrainConfig:
     on each; see docs/performance.md)."""
     epochs_per_chunk: int = 5
     """Epochs per compiled call (between progress lines and checkpoints)."""
+    scan_unroll: int = 1
+    """Iterations unrolled per loop trip in the rollout's env-step scan and PPO's
+    minibatch scan (lax.scan's unroll): on a GPU a small run is bound by loop trips
+    (one seed of Pong: 35,100 env steps and 22,464 Adam steps in sequence), so
+    unrolling cuts that at the price of a longer compile; the same computation."""
     snapshot_every: int | None = None
     """Save every seed's ego actor into snapshots/ each time this many env steps
     per seed have passed (at the end of the chunk that crosses the mark), for the
@@ -319,6 +324,7 @@ def _check(c: TrainConfig, spec) -> None:
     _check_genopt_grad(c, need)
     need(c.library_capacity >= 1, f"--library-capacity must be >= 1, got {c.library_capacity}")
     need(c.epochs_per_chunk >= 1, "--epochs-per-chunk must be >= 1")
+    need(c.scan_unroll >= 1, f"--scan-unroll must be >= 1, got {c.scan_unroll}")
     need(c.snapshot_every >= 0, f"--snapshot-every must be >= 0, got {c.snapshot_every}")
     need(c.devices is None or c.devices >= 1, f"--devices must be >= 1, got {c.devices}")
     need(c.log_every_chunks >= 1, "--log-every-chunks must be >= 1")

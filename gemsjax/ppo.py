@@ -99,9 +99,11 @@ def update(
     critic: Critic,
     tx: optax.GradientTransformation,
     cfg: PPOConfig,
+    unroll: int = 1,
 ) -> tuple[Any, Any, LossParts]:
     """``update_epochs`` passes of ``num_minibatches`` Adam steps over a flat batch
-    (leading axis ``N``). Returns new params, optimizer state and mean loss parts."""
+    (leading axis ``N``); ``unroll``: minibatch steps per loop trip. Returns new
+    params, optimizer state and mean loss parts."""
     n = batch.weight.shape[0]
     mb = n // cfg.num_minibatches
     grad_fn = jax.grad(ppo_loss, has_aux=True)
@@ -122,7 +124,7 @@ def update(
             updates, opt_state = tx.update(grads, opt_state, params)
             return (optax.apply_updates(params, updates), opt_state), parts
 
-        return jax.lax.scan(one_step, (params, opt_state), mbs)
+        return jax.lax.scan(one_step, (params, opt_state), mbs, unroll=unroll)
 
     keys = jax.random.split(key, cfg.update_epochs)
     (params, opt_state), parts = jax.lax.scan(one_epoch, (params, opt_state), keys)

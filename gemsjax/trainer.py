@@ -210,7 +210,7 @@ def _epoch(learner: Learner, ts: TrainState):
         k_steps, k_upd = jax.random.split(k)
         step_keys = jax.random.split(k_steps, cfg.rollout_len)
         (params, env_state, obs, t_ep, *counts), tr = jax.lax.scan(
-            env_step, (params, env_state, obs, t_ep, *counts), step_keys
+            env_step, (params, env_state, obs, t_ep, *counts), step_keys, unroll=cfg.scan_unroll
         )
         last_value = learner.critic.apply(params["critic"], _take_agents(obs, ego_idx))
         adv, ret = ppo.gae(
@@ -219,7 +219,15 @@ def _epoch(learner: Learner, ts: TrainState):
         regret_sum = regret_sum + (jnp.maximum(adv, 0.0) * tr.weight).sum((0, 2, 3))
         flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[4:]), (tr, adv, ret))
         params, opt_state, parts = ppo.update(
-            k_upd, params, opt_state, *flat, learner.actor, learner.critic, learner.tx, cfg.ppo
+            k_upd,
+            params,
+            opt_state,
+            *flat,
+            learner.actor,
+            learner.critic,
+            learner.tx,
+            cfg.ppo,
+            unroll=cfg.scan_unroll,
         )
         return (params, opt_state, env_state, obs, t_ep, counts, regret_sum), parts
 

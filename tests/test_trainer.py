@@ -124,6 +124,20 @@ def test_resume_matches_uninterrupted_run(tmp_path):
         assert ra == rb
 
 
+def test_unrolled_scans_compute_the_same_run(tmp_path):
+    # --scan-unroll changes how XLA loops, not what it computes: one epoch (6
+    # rollouts of 50 steps: an unroll of 4 leaves a remainder) gives the same
+    # parameters within float tolerance (fusion may reorder sums).
+    one = dict(steps=16 * 300, rollout_len=50)
+    plain = train(dataclasses.replace(SMALL, out=str(tmp_path / "plain"), **one))
+    unrolled = train(
+        dataclasses.replace(SMALL, out=str(tmp_path / "unrolled"), scan_unroll=4, **one)
+    )
+    a, b = _params(plain), _params(unrolled)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
+
+
 @pytest.mark.parametrize(
     "change, message",
     [
@@ -135,6 +149,7 @@ def test_resume_matches_uninterrupted_run(tmp_path):
         (dict(ppo=PPOConfig(gamma=2.0)), "gamma"),
         (dict(env_options=("speed=3",)), "unknown option"),
         (dict(env_options=("max_steps",)), "env-options: items are KEY=VALUE"),
+        (dict(scan_unroll=0), "scan-unroll must be >= 1"),
     ],
 )
 def test_bad_settings_fail_before_compiling(tmp_path, change, message):
