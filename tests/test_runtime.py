@@ -1,5 +1,6 @@
 """Process-wide settings that importing gemsjax makes: synchronous CPU dispatch
-(jax-ml/jax#25861 hangs), unless the user's environment says otherwise."""
+(jax-ml/jax#25861 hangs) and no multithreaded Eigen pool (its wedges), unless the
+user's environment says otherwise."""
 
 import os
 import subprocess
@@ -23,3 +24,41 @@ def test_cpu_dispatch_is_synchronous_unless_the_environment_says(env_value, expe
         [sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, check=True
     )
     assert out.stdout.strip().splitlines()[-1] == expected
+
+
+EIGEN_PROBE = (
+    "import os, gemsjax, jax, jax.numpy as jnp; "
+    "x = jnp.ones((64, 64)); assert float((x @ x).sum()) == 64.0 ** 3; "
+    "print(os.environ.get('XLA_FLAGS', ''))"
+)
+
+
+@pytest.mark.parametrize(
+    "xla_flags, keep, expected",
+    [
+        (None, None, "--xla_cpu_multi_thread_eigen=false"),
+        (
+            "--xla_force_host_platform_device_count=2",
+            None,
+            "--xla_force_host_platform_device_count=2 --xla_cpu_multi_thread_eigen=false",
+        ),
+        ("--xla_cpu_multi_thread_eigen=true", None, "--xla_cpu_multi_thread_eigen=true"),
+        (None, "1", ""),
+    ],
+)
+def test_eigen_pool_is_off_unless_the_environment_says(xla_flags, keep, expected):
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("XLA_FLAGS", "GEMSJAX_CPU_MULTI_THREAD_EIGEN")
+    }
+    if xla_flags is not None:
+        env["XLA_FLAGS"] = xla_flags
+    if keep is not None:
+        env["GEMSJAX_CPU_MULTI_THREAD_EIGEN"] = keep
+    env["JAX_PLATFORMS"] = "cpu"
+    out = subprocess.run(
+        [sys.executable, "-c", EIGEN_PROBE], env=env, capture_output=True, text=True, check=True
+    )
+    lines = out.stdout.strip().splitlines()
+    assert (lines[-1] if lines else "") == expected
