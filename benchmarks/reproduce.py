@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -94,15 +93,32 @@ LABELS = {
 }
 
 
+def training_seconds(run_dir: Path) -> float:
+    """Seconds of training after compilation over the whole run, resumed parts
+    included, from ``metrics.jsonl`` (each row carries its chunk's rate over all
+    seeds: an epoch took ``steps x seeds / rate``)."""
+    path = run_dir / "metrics.jsonl"
+    if not path.is_file():
+        return 0.0
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    seeds = sorted({r["seed"] for r in rows})
+    total, prev = 0.0, 0
+    for r in rows:
+        if r["seed"] == seeds[0]:
+            total += (r["env_steps"] - prev) * len(seeds) / r["steps_per_s"]
+            prev = r["env_steps"]
+    return total
+
+
 def train_method(args, algo: str, run_dir: Path, log) -> float:
-    """Train (or resume) one method; returns seconds spent."""
+    """Train (or resume) one method; returns its seconds of training after
+    compilation (the whole run's, see :func:`training_seconds`)."""
     if (run_dir / AGENT).is_file():
         log(f"{algo}: done already ({run_dir})")
-        return 0.0
+        return training_seconds(run_dir)
     if run_dir.is_dir() and [p.name for p in run_dir.iterdir()] == [CONFIG]:
         # Killed before its first checkpoint: nothing trained to keep; start it again.
         (run_dir / CONFIG).unlink()
-    t0 = time.perf_counter()
     hidden = (args.hidden, args.hidden) if args.hidden else None
     cfg = TrainConfig(
         env=args.env,
@@ -120,7 +136,7 @@ def train_method(args, algo: str, run_dir: Path, log) -> float:
         ppo=PPOConfig(hidden=hidden),
     )
     train(cfg, log=log)
-    return time.perf_counter() - t0
+    return training_seconds(run_dir)
 
 
 def report(args, rr, train_seconds: dict[str, float]) -> str:
@@ -135,7 +151,7 @@ def report(args, rr, train_seconds: dict[str, float]) -> str:
         "Mean Win:Tie:Lose % against the other methods (the paper's Table 1 layout);"
         " ± is the standard deviation over a method's seeds.",
         "",
-        "| method | ours W:T:L | paper W:T:L | training s |",
+        "| method | ours W:T:L | paper W:T:L | training s after compiling |",
         "|---|---|---|---|",
     ]
     for m in rr.trained:
