@@ -5,6 +5,7 @@
 #   benchmarks/gpu_suite.sh acm        # ACM bridge worker scaling on every core
 #   benchmarks/gpu_suite.sh batches    # GEMS Volley/SimpleAdversary 1024x16, ant_sumo 300x8
 #   benchmarks/gpu_suite.sh pong1      # one seed of GEMS Pong at 7e6, the paper's network
+#   benchmarks/gpu_suite.sh pong1u     # the same with --scan-unroll 4
 #   benchmarks/gpu_suite.sh acm batches pong1
 #
 # Run from the repository root with the package importable (pip install -e . or
@@ -36,12 +37,19 @@ part_pong1() {
     --snapshot-every 0 --out "$out/pong1"
 }
 
-[ "$#" -ge 1 ] || { sed -n 2,10p "$0"; exit 2; }
+part_pong1u() {
+  # The same run with the rollout and PPO scans unrolled 4 iterations a loop trip
+  # (--scan-unroll: the same computation, fewer loop trips).
+  timeout "$limit" python train.py --env pong --steps 7000000 --library-capacity 128 \
+    --epochs-per-chunk 20 --snapshot-every 0 --scan-unroll 4 --out "$out/pong1-unroll4"
+}
+
+[ "$#" -ge 1 ] || { sed -n 2,11p "$0"; exit 2; }
 mkdir -p "$out"
 rc=0
 for part in "$@"; do
   if ! declare -F "part_$part" >/dev/null; then
-    echo "unknown part: $part (acm, batches, pong1)" >&2
+    echo "unknown part: $part (acm, batches, pong1, pong1u)" >&2
     exit 2
   fi
   echo "== $part ($(date -u +%H:%M:%S), $cores cores)"
