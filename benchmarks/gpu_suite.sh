@@ -30,19 +30,18 @@ part_batches() {
   timeout "$limit" python benchmarks/train_throughput.py --env ant_sumo --algos gems --sizes 300x8 --hidden 128 --repeats 2
 }
 
-part_pong1() {
+pong1() {
   # The issue-9 reach: a full 7e6-step GEMS Pong run with the paper's network in
   # under 10 s of training after compilation (the "done:" line gives it).
-  timeout "$limit" python train.py --env pong --steps 7000000 --library-capacity 128 --epochs-per-chunk 20 \
-    --snapshot-every 0 --out "$out/pong1"
+  timeout "$limit" python train.py --env pong --steps 7000000 --library-capacity 128 \
+    --epochs-per-chunk 20 --snapshot-every 0 "$@"
 }
 
-part_pong1u() {
-  # The same run with the rollout and PPO scans unrolled 4 iterations a loop trip
-  # (--scan-unroll: the same computation, fewer loop trips).
-  timeout "$limit" python train.py --env pong --steps 7000000 --library-capacity 128 \
-    --epochs-per-chunk 20 --snapshot-every 0 --scan-unroll 4 --out "$out/pong1-unroll4"
-}
+part_pong1() { pong1 --out "$out/pong1"; }
+
+# The same run with the rollout and PPO scans unrolled 4 iterations a loop trip
+# (--scan-unroll: the same computation, fewer loop trips).
+part_pong1u() { pong1 --scan-unroll 4 --out "$out/pong1-unroll4"; }
 
 [ "$#" -ge 1 ] || { sed -n 2,11p "$0"; exit 2; }
 mkdir -p "$out"

@@ -126,8 +126,9 @@ def test_resume_matches_uninterrupted_run(tmp_path):
 
 def test_unrolled_scans_compute_the_same_run(tmp_path):
     # --scan-unroll changes how XLA loops, not what it computes: one epoch (6
-    # rollouts of 50 steps: an unroll of 4 leaves a remainder) gives the same
-    # parameters within float tolerance (fusion may reorder sums).
+    # rollouts of 50 steps, so an unroll of 4 leaves a remainder of 2; 2
+    # minibatches, fewer than the unroll) gives the same parameters within float
+    # tolerance (fusion may reorder sums).
     one = dict(steps=16 * 300, rollout_len=50)
     plain = train(dataclasses.replace(SMALL, out=str(tmp_path / "plain"), **one))
     unrolled = train(
