@@ -6,6 +6,7 @@
 #   benchmarks/gpu_suite.sh batches    # GEMS Volley/SimpleAdversary 1024x16, ant_sumo 300x8
 #   benchmarks/gpu_suite.sh pong1      # one seed of GEMS Pong at 7e6, the paper's network
 #   benchmarks/gpu_suite.sh pong1u     # the same with --scan-unroll 4
+#   benchmarks/gpu_suite.sh pong1g     # the same with while loops in CUDA graphs
 #   benchmarks/gpu_suite.sh acm batches pong1
 #
 # Run from the repository root with the package importable (pip install -e . or
@@ -43,12 +44,21 @@ part_pong1() { pong1 --out "$out/pong1"; }
 # (--scan-unroll: the same computation, fewer loop trips).
 part_pong1u() { pong1 --scan-unroll 4 --out "$out/pong1-unroll4"; }
 
-[ "$#" -ge 1 ] || { sed -n 2,11p "$0"; exit 2; }
+# The same run with XLA's command buffers (CUDA graphs) extended to while loops
+# and conditionals: a scan's trips then run from the GPU's graph without the
+# host launching each body and reading back each loop test (openxla/xla#19528
+# added the WHILE and CONDITIONAL types).
+part_pong1g() {
+  XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
+    pong1 --out "$out/pong1-graphs"
+}
+
+[ "$#" -ge 1 ] || { sed -n 2,12p "$0"; exit 2; }
 mkdir -p "$out"
 rc=0
 for part in "$@"; do
   if ! declare -F "part_$part" >/dev/null; then
-    echo "unknown part: $part (acm, batches, pong1, pong1u)" >&2
+    echo "unknown part: $part (acm, batches, pong1, pong1u, pong1g)" >&2
     exit 2
   fi
   echo "== $part ($(date -u +%H:%M:%S), $cores cores)"
