@@ -59,6 +59,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 import traceback
 import weakref
 
@@ -655,6 +656,7 @@ def _worker_main(fd: int) -> None:
             op, args = msg[0], msg[1:]
             if op == "quit":
                 return
+            t0 = time.perf_counter()
             try:
                 if op == "ping":
                     result = os.getpid()
@@ -663,9 +665,9 @@ def _worker_main(fd: int) -> None:
                     result = None
                 else:
                     result = getattr(game, op)(*args)
-                reply = ("ok", result)
+                reply = ("ok", result, time.perf_counter() - t0)  # busy time (profiling)
             except Exception:  # noqa: BLE001 - reported to the main process
-                reply = ("error", traceback.format_exc())
+                reply = ("error", traceback.format_exc(), 0.0)
             conn.send_bytes(pickle.dumps(reply, protocol=pickle.HIGHEST_PROTOCOL))
     finally:
         game.close()
@@ -737,6 +739,7 @@ class _Worker:
         theirs.close()
         self.conn = Connection(ours.detach())
         self.pid = self.proc.pid
+        self.busy_s = 0.0  # the worker's time on its last request
 
     def send(self, *msg) -> None:
         try:
@@ -748,7 +751,7 @@ class _Worker:
         try:
             if not self.conn.poll(timeout):
                 raise WorkerDied(f"no reply in {timeout:.0f} s")
-            kind, result = pickle.loads(self.conn.recv_bytes())
+            kind, result, self.busy_s = pickle.loads(self.conn.recv_bytes())
         except (EOFError, OSError) as e:
             raise WorkerDied(str(e) or type(e).__name__) from e
         if kind == "error":
@@ -802,7 +805,11 @@ class Bridge:
         self._lost: dict[int, list] = {}  # slot -> [episode lost with a worker, reported]
         self._to_free: list[np.ndarray] = []
         self.events: list[str] = []  # worker deaths and restarts, in order
+        # Profile of step calls (benchmarks/acm_bridge.py): calls, seconds in
+        # step, and the summed busy time of the busiest worker of each call.
+        self.step_profile = {"calls": 0, "step_s": 0.0, "busiest_worker_s": 0.0}
         self._local = _LocalGame() if workers == 0 else None
+        self._local_busy_s = 0.0
         self._closed = False
         self._workers = [_Worker(k) for k in range(workers)]
         try:
@@ -830,8 +837,12 @@ class Bridge:
             slots = site.slots(len(psi))
             eps = np.array([self._slot_ep.get(int(s), -1) + 1 for s in slots], np.int32)
             obs = np.zeros((len(psi), 2, OBS_DIM), np.float32)
-            for k, idx in self._groups(slots).items():
-                obs[idx] = self._call_retry(k, "reset", cfg, slots[idx], eps[idx], psi[idx])
+            groups = self._groups(slots)
+            replies = self._call_all_retry(
+                {k: ("reset", cfg, slots[idx], eps[idx], psi[idx]) for k, idx in groups.items()}
+            )
+            for k, idx in groups.items():
+                obs[idx] = replies[k]
             for s, e in zip(slots, eps, strict=True):
                 self._slot_ep[int(s)] = int(e)
                 self._lost.pop(int(s), None)
@@ -853,6 +864,7 @@ class Bridge:
                 "broadcast over a vmap axis); reset every env of the batch"
             )
         with self._lock:
+            t_start = time.perf_counter()
             self._free_pending()
             out = _empty(n)
             todo = np.ones(n, bool)
@@ -905,6 +917,14 @@ class Bridge:
             else:
                 self._finished.update(slots[out["done"]].tolist())
                 self._finished.difference_update(slots[~out["done"]].tolist())
+            prof = self.step_profile
+            prof["calls"] += 1
+            prof["step_s"] += time.perf_counter() - t_start
+            prof["busiest_worker_s"] += (
+                self._local_busy_s
+                if self._local is not None
+                else max((self._workers[k].busy_s for k in replies), default=0.0)
+            )
         return out
 
     def raw_state(self, slot: int) -> np.ndarray:
@@ -957,11 +977,8 @@ class Bridge:
                 self._slot_ep.pop(int(s), None)
                 self._lost.pop(int(s), None)
             self._finished.difference_update(slots.tolist())
-            for k, idx in self._groups(slots).items():
-                try:
-                    self._call(k, "free", slots[idx])
-                except WorkerDied:
-                    self._restart_worker(k, "while freeing slots")
+            groups = self._groups(slots)
+            self._call_all({k: ("free", slots[idx]) for k, idx in groups.items()}, "freeing slots")
 
     def _worker_of(self, slot) -> int:
         return int(slot) % self.n_workers if self.n_workers else 0
@@ -983,10 +1000,14 @@ class Bridge:
         w.send(op, *args)
         return w.recv(self.timeout)
 
-    def _call_all(self, requests: dict):
-        """Send every worker its request, then collect: ``(replies, dead)``."""
+    def _call_all(self, requests: dict, when: str = "a step"):
+        """Send every worker its request, then collect: ``(replies, dead)``. The
+        workers serve their parts at the same time; dead ones are restarted."""
         if self._local is not None:
-            return {k: self._local.call(*req) for k, req in requests.items()}, []
+            t0 = time.perf_counter()
+            replies = {k: self._local.call(*req) for k, req in requests.items()}
+            self._local_busy_s = time.perf_counter() - t0
+            return replies, []
         sent, dead = [], []
         for k, req in requests.items():
             try:
@@ -1001,17 +1022,17 @@ class Bridge:
             except WorkerDied:
                 dead.append(k)
         for k in dead:
-            self._restart_worker(k, "during a step")
+            self._restart_worker(k, f"during {when}")
         return replies, dead
 
-    def _call_retry(self, k: int, op: str, *args):
-        """A request that does not depend on the worker's state (reset): on a dead
-        worker, restart it and try once more."""
-        try:
-            return self._call(k, op, *args)
-        except WorkerDied:
-            self._restart_worker(k, f"during {op}")
-            return self._call(k, op, *args)
+    def _call_all_retry(self, requests: dict) -> dict:
+        """:meth:`_call_all` for requests that do not depend on a worker's state
+        (reset): a dead worker is restarted and asked once more."""
+        op = next(iter(requests.values()))[0] if requests else ""
+        replies, dead = self._call_all(requests, op)
+        for k in dead:
+            replies[k] = self._call(k, *requests[k])
+        return replies
 
     def _restart_worker(self, k: int, when: str) -> None:
         old = self._workers[k]
@@ -1047,11 +1068,13 @@ class Bridge:
             out["ep"][i], out["t"][i] = eps[i], ts[i] + 1
             self._lost[int(slots[i])] = [int(eps[i]), True]
         if autoreset:
-            for k, idx in self._groups(slots[rows]).items():
-                sel = rows[idx]
-                new_eps = eps[sel] + 1
-                out["obs"][sel] = self._call_retry(k, "reset", cfg, slots[sel], new_eps, psi[sel])
-                out["ep"][sel], out["t"][sel] = new_eps, 0
+            groups = {k: rows[idx] for k, idx in self._groups(slots[rows]).items()}
+            replies = self._call_all_retry(
+                {k: ("reset", cfg, slots[sel], eps[sel] + 1, psi[sel]) for k, sel in groups.items()}
+            )
+            for k, sel in groups.items():
+                out["obs"][sel] = replies[k]
+                out["ep"][sel], out["t"][sel] = eps[sel] + 1, 0
                 for s in slots[sel]:
                     self._lost.pop(int(s), None)
 

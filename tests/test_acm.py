@@ -326,6 +326,17 @@ def test_worker_killed_mid_run_ends_only_its_episodes(capfd):
     assert np.all(got[2][k:, hit]) and np.all(got[5][k, hit])
     np.testing.assert_array_equal(got[1][k + 1 :, hit], 0.0)  # frozen afterwards
     assert len(bridge.events) == 2
+
+    # A worker dead before a reset (the reset's requests go to every worker at
+    # once): restarted, and asked again; the new episodes start as if nothing
+    # had happened.
+    os.kill(bridge.worker_pids()[0], signal.SIGKILL)
+    bridge._workers[0].proc.wait()
+    keys = jax.random.split(jax.random.PRNGKey(0), B)
+    _, obs_after = jax.jit(jax.vmap(env.reset))(keys, psi)
+    np.testing.assert_array_equal(np.asarray(obs_after), np.asarray(reset_obs))
+    assert len(bridge.events) == 3 and "during reset" in bridge.events[2]
+    assert bridge.step_profile["calls"] > 0 and bridge.step_profile["busiest_worker_s"] > 0
     bridge.close()
 
 
