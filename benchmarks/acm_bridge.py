@@ -25,7 +25,8 @@ An agent step is one aircraft advanced 0.2 s (12 JSBSim steps at 60 Hz); an env
 step is two agent steps. Overhead = bridge (in-process, ``workers=0``) time over
 plain-loop time, minus 1. A second table splits a step call of the bridge into
 the busiest worker's own time and the rest (messages, the main process's share,
-waiting). Every repeat runs all settings one after the other;
+waiting), and gives the time of a jitted reset of every env alone (timed apart,
+after each run). Every repeat runs all settings one after the other;
 the table shows median times, and the overhead and speedups are medians over
 repeats of the ratio of two runs side by side (timings on shared machines are
 noisy). Last line: one flat JSON object.
@@ -96,6 +97,19 @@ def bridged_runner(acm, workers: int, max_time: float):
         return jax.lax.scan(body, state, actions)[1]
 
     return env, jax.jit(run)
+
+
+def reset_runner(acm, workers: int, max_time: float):
+    """A jitted reset of every env alone (its own call site, its own slots)."""
+    import jax
+
+    env = acm.ACM(workers=workers, max_time=max_time)
+
+    def reset(psi):
+        keys = jax.random.split(jax.random.PRNGKey(0), psi.shape[0])
+        return jax.vmap(env.reset)(keys, psi)[1]
+
+    return jax.jit(reset)
 
 
 def time_bridged(fn, psi, actions):
@@ -212,11 +226,13 @@ def main(argv=None) -> int:
     psi, actions = make_inputs(spec, a.envs, a.steps)
     dt, spa = 1.0 / acm.SIM_HZ, acm.STEPS_PER_ACTION
 
-    runners, bridges = {}, {}
+    runners, bridges, resets = {}, {}, {}
     done_ref = None
     for w in workers:
         env, fn = bridged_runner(acm, w, a.max_time)
         bridges[w] = env.bridge
+        resets[w] = reset_runner(acm, w, a.max_time)
+        jax.block_until_ready(resets[w](psi))  # compile, create its JSBSim pairs
         _, done = time_bridged(fn, psi, actions)  # compile, create the JSBSim pairs
         if done_ref is None:
             done_ref = done
@@ -227,6 +243,7 @@ def main(argv=None) -> int:
     procs = [w for w in workers if w >= 2] if a.plain_procs else []
     times = {"plain": []} | {w: [] for w in workers} | {f"plain{p}": [] for p in procs}
     profile = {w: {"calls": 0, "step_s": 0.0, "busiest_worker_s": 0.0} for w in workers}
+    reset_s = {w: [] for w in workers}
     for _ in range(a.repeats):
         times["plain"].append(plain_loop(host, psi, actions, done_ref, dt, spa))
         for w in workers:
@@ -234,6 +251,9 @@ def main(argv=None) -> int:
             times[w].append(time_bridged(runners[w], psi, actions)[0])
             for k, v in bridges[w].step_profile.items():
                 profile[w][k] += v - before[k]
+            t0 = time.perf_counter()
+            jax.block_until_ready(resets[w](psi))
+            reset_s[w].append(time.perf_counter() - t0)
         for n in procs:
             times[f"plain{n}"].append(plain_loop_procs(n, psi, actions, done_ref, dt, spa))
     med = {k: statistics.median(v) for k, v in times.items()}
@@ -279,15 +299,22 @@ def main(argv=None) -> int:
     # Where a step call's time goes: the busiest worker's own work (JSBSim and its
     # numpy) against the whole call in the main process (that plus messaging and
     # waiting on the others).
-    print(f"{'per step call':<31}{'call ms':>9}{'busiest worker ms':>19}{'outside it ms':>15}")
+    print(
+        f"{'per step call':<31}{'call ms':>9}{'busiest worker ms':>19}{'outside it ms':>15}"
+        f"{'reset of all ms':>17}"
+    )
     for w in workers:
         calls = max(profile[w]["calls"], 1)
         call_ms = 1e3 * profile[w]["step_s"] / calls
         busy_ms = 1e3 * profile[w]["busiest_worker_s"] / calls
+        reset_ms = 1e3 * statistics.median(reset_s[w])
         label = f"bridge, workers={w}"
-        print(f"{label:<31}{call_ms:>9.2f}{busy_ms:>19.2f}{call_ms - busy_ms:>15.2f}")
+        print(
+            f"{label:<31}{call_ms:>9.2f}{busy_ms:>19.2f}{call_ms - busy_ms:>15.2f}{reset_ms:>17.1f}"
+        )
         result[f"acm_w{w}_step_call_ms"] = round(call_ms, 3)
         result[f"acm_w{w}_busiest_worker_ms"] = round(busy_ms, 3)
+        result[f"acm_w{w}_reset_ms"] = round(reset_ms, 2)
     if 0 in med:
         result["acm_bridge_overhead_pct"] = round(100.0 * (paired(0, "plain") - 1.0), 1)
         print(
