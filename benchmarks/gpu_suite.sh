@@ -21,7 +21,8 @@ part_acm() {
   local workers="0,1,2"
   for w in 4 8 16 32 64; do [ "$w" -le "$cores" ] && workers="$workers,$w"; done
   # 32 envs a core, medians of 3: enough work that the 16-worker setting is not
-  # timed on a handful of milliseconds.
+  # timed on a handful of milliseconds. It ran past 130 s on 16 cores while
+  # resets still went to one worker after another: give it PART_TIMEOUT=300.
   timeout "$limit" python benchmarks/acm_bridge.py --envs $((32 * cores)) --steps 30 --workers "$workers" --repeats 3
 }
 
