@@ -839,7 +839,8 @@ class Bridge:
             obs = np.zeros((len(psi), 2, OBS_DIM), np.float32)
             groups = self._groups(slots)
             replies = self._call_all_retry(
-                {k: ("reset", cfg, slots[idx], eps[idx], psi[idx]) for k, idx in groups.items()}
+                {k: ("reset", cfg, slots[idx], eps[idx], psi[idx]) for k, idx in groups.items()},
+                "reset",
             )
             for k, idx in groups.items():
                 obs[idx] = replies[k]
@@ -1025,11 +1026,10 @@ class Bridge:
             self._restart_worker(k, f"during {when}")
         return replies, dead
 
-    def _call_all_retry(self, requests: dict) -> dict:
+    def _call_all_retry(self, requests: dict, when: str) -> dict:
         """:meth:`_call_all` for requests that do not depend on a worker's state
         (reset): a dead worker is restarted and asked once more."""
-        op = next(iter(requests.values()))[0] if requests else ""
-        replies, dead = self._call_all(requests, op)
+        replies, dead = self._call_all(requests, when)
         for k in dead:
             replies[k] = self._call(k, *requests[k])
         return replies
@@ -1070,7 +1070,11 @@ class Bridge:
         if autoreset:
             groups = {k: rows[idx] for k, idx in self._groups(slots[rows]).items()}
             replies = self._call_all_retry(
-                {k: ("reset", cfg, slots[sel], eps[sel] + 1, psi[sel]) for k, sel in groups.items()}
+                {
+                    k: ("reset", cfg, slots[sel], eps[sel] + 1, psi[sel])
+                    for k, sel in groups.items()
+                },
+                "reset",
             )
             for k, sel in groups.items():
                 out["obs"][sel] = replies[k]
