@@ -120,6 +120,25 @@ def time_bridged(fn, psi, actions):
     return time.perf_counter() - t0, np.asarray(done)
 
 
+def direct_steps(env, psi, actions) -> tuple[float, dict]:
+    """The bridge stepped from plain Python, no JAX (``--direct``): the same reset
+    and steps as the jitted scan, through ``Bridge.reset`` and ``Bridge.step``
+    directly. Returns the time of the steps alone and their step profile; set
+    beside the jitted run it tells the bridge's own cost from JAX's share."""
+    bridge, cfg = env.bridge, env._cfg()
+    site = bridge.new_site()
+    slots, eps, obs = bridge.reset(site, cfg, psi)
+    ts = np.zeros(len(psi), np.int32)
+    before = dict(bridge.step_profile)
+    t0 = time.perf_counter()
+    for act in actions:
+        out = bridge.step(cfg, slots, eps, ts, act, psi, obs, True)
+        eps, ts, obs = out["ep"], out["t"], out["obs"]
+    elapsed = time.perf_counter() - t0
+    prof = {k: v - before[k] for k, v in bridge.step_profile.items()}
+    return elapsed, prof
+
+
 def plain_loop(host, psi, actions, done, dt: float, spa: int, barrier=None):
     """The same JSBSim work in a plain loop (see the module docstring)."""
     n_steps, n_envs = done.shape
@@ -213,6 +232,11 @@ def main(argv=None) -> int:
         action="store_false",
         help="skip the plain loop in several processes (the scaling yardstick)",
     )
+    p.add_argument(
+        "--direct",
+        action="store_true",
+        help="also step each bridge from plain Python, without JAX (a diagnosis)",
+    )
     a = p.parse_args(argv)
     if a.platform != "default":
         os.environ["JAX_PLATFORMS"] = a.platform
@@ -226,11 +250,11 @@ def main(argv=None) -> int:
     psi, actions = make_inputs(spec, a.envs, a.steps)
     dt, spa = 1.0 / acm.SIM_HZ, acm.STEPS_PER_ACTION
 
-    runners, bridges, resets = {}, {}, {}
+    runners, bridges, resets, envs = {}, {}, {}, {}
     done_ref = None
     for w in workers:
         env, fn = bridged_runner(acm, w, a.max_time)
-        bridges[w] = env.bridge
+        bridges[w], envs[w] = env.bridge, env
         resets[w] = reset_runner(acm, w, a.max_time)
         jax.block_until_ready(resets[w](psi))  # compile, create its JSBSim pairs
         _, done = time_bridged(fn, psi, actions)  # compile, create the JSBSim pairs
@@ -242,7 +266,8 @@ def main(argv=None) -> int:
 
     procs = [w for w in workers if w >= 2] if a.plain_procs else []
     times = {"plain": []} | {w: [] for w in workers} | {f"plain{p}": [] for p in procs}
-    profile = {w: {"calls": 0, "step_s": 0.0, "busiest_worker_s": 0.0} for w in workers}
+    profile = {w: dict.fromkeys(bridges[w].step_profile, 0.0) for w in workers}
+    direct = {w: [] for w in workers} if a.direct else {}
     reset_s = {w: [] for w in workers}
     for _ in range(a.repeats):
         times["plain"].append(plain_loop(host, psi, actions, done_ref, dt, spa))
@@ -254,6 +279,8 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             jax.block_until_ready(resets[w](psi))
             reset_s[w].append(time.perf_counter() - t0)
+            if w in direct:
+                direct[w].append(direct_steps(envs[w], psi, actions)[0])
         for n in procs:
             times[f"plain{n}"].append(plain_loop_procs(n, psi, actions, done_ref, dt, spa))
     med = {k: statistics.median(v) for k, v in times.items()}
@@ -298,22 +325,34 @@ def main(argv=None) -> int:
             result[f"plain_loop_p{k[5:]}_agent_steps_per_s"] = round(rate[k])
     # Where a step call's time goes: the busiest worker's own work (JSBSim and its
     # numpy) against the whole call in the main process (that plus messaging and
-    # waiting on the others).
+    # waiting on the others); the mean worker's against the busiest shows
+    # imbalance. "scan step ms": the jitted scan's time per step (JAX's share
+    # included); with --direct, the same per step of the bridge driven from Python.
     print(
-        f"{'per step call':<31}{'call ms':>9}{'busiest worker ms':>19}{'outside it ms':>15}"
-        f"{'reset of all ms':>17}"
+        f"{'per step call':<31}{'scan step ms':>13}{'call ms':>9}{'busiest worker ms':>19}"
+        f"{'mean worker ms':>16}{'outside it ms':>15}{'reset of all ms':>17}"
+        + (f"{'direct step ms':>16}" if direct else "")
     )
     for w in workers:
         calls = max(profile[w]["calls"], 1)
         call_ms = 1e3 * profile[w]["step_s"] / calls
         busy_ms = 1e3 * profile[w]["busiest_worker_s"] / calls
+        mean_ms = 1e3 * profile[w]["mean_worker_s"] / calls
+        scan_ms = 1e3 * med[w] / a.steps
         reset_ms = 1e3 * statistics.median(reset_s[w])
         label = f"bridge, workers={w}"
-        print(
-            f"{label:<31}{call_ms:>9.2f}{busy_ms:>19.2f}{call_ms - busy_ms:>15.2f}{reset_ms:>17.1f}"
+        line = (
+            f"{label:<31}{scan_ms:>13.2f}{call_ms:>9.2f}{busy_ms:>19.2f}{mean_ms:>16.2f}"
+            f"{call_ms - busy_ms:>15.2f}{reset_ms:>17.1f}"
         )
+        if w in direct:
+            direct_ms = 1e3 * statistics.median(direct[w]) / a.steps
+            line += f"{direct_ms:>16.2f}"
+            result[f"acm_w{w}_direct_step_ms"] = round(direct_ms, 3)
+        print(line)
         result[f"acm_w{w}_step_call_ms"] = round(call_ms, 3)
         result[f"acm_w{w}_busiest_worker_ms"] = round(busy_ms, 3)
+        result[f"acm_w{w}_mean_worker_ms"] = round(mean_ms, 3)
         result[f"acm_w{w}_reset_ms"] = round(reset_ms, 2)
     if 0 in med:
         result["acm_bridge_overhead_pct"] = round(100.0 * (paired(0, "plain") - 1.0), 1)

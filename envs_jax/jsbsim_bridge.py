@@ -806,8 +806,11 @@ class Bridge:
         self._to_free: list[np.ndarray] = []
         self.events: list[str] = []  # worker deaths and restarts, in order
         # Profile of step calls (benchmarks/acm_bridge.py): calls, seconds in
-        # step, and the summed busy time of the busiest worker of each call.
-        self.step_profile = {"calls": 0, "step_s": 0.0, "busiest_worker_s": 0.0}
+        # step, and the summed busy time of the busiest worker of each call and
+        # of the mean over its workers (their gap: load imbalance, stragglers).
+        self.step_profile = {
+            "calls": 0, "step_s": 0.0, "busiest_worker_s": 0.0, "mean_worker_s": 0.0
+        }  # fmt: skip
         self._local = _LocalGame() if workers == 0 else None
         self._local_busy_s = 0.0
         self._closed = False
@@ -921,11 +924,13 @@ class Bridge:
             prof = self.step_profile
             prof["calls"] += 1
             prof["step_s"] += time.perf_counter() - t_start
-            prof["busiest_worker_s"] += (
-                self._local_busy_s
+            busy = (
+                [self._local_busy_s]
                 if self._local is not None
-                else max((self._workers[k].busy_s for k in replies), default=0.0)
+                else [self._workers[k].busy_s for k in replies]
             )
+            prof["busiest_worker_s"] += max(busy, default=0.0)
+            prof["mean_worker_s"] += sum(busy) / max(len(busy), 1)
         return out
 
     def raw_state(self, slot: int) -> np.ndarray:
