@@ -52,6 +52,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import math
+import mmap
 import os
 import pickle
 import socket
@@ -429,6 +430,83 @@ def _empty(n: int) -> dict:
     return {k: np.zeros((n,) + s, d) for k, (s, d) in STEP_FIELDS.items()}
 
 
+# -- the step batch, shared between the main process and the workers ---------------
+# A step's inputs and replies travel through one buffer in shared memory (a file in
+# /dev/shm, mapped by every process), not through pickled messages: the main
+# process writes the whole batch once and sends each worker only a few bytes
+# (which rows are its own: ``in_owner``); each worker writes its replies into its
+# own rows. So the main process's share of a step call does not grow with the
+# workers' part of the batch, which is what limits the scaling over many workers.
+STEP_INPUTS = {
+    "slot": ((), np.int64),
+    "ep": ((), np.int32),
+    "t": ((), np.int32),
+    "action": ((2, 4), np.float32),
+    "psi": ((PSI_DIM,), np.float32),
+    "owner": ((), np.int32),  # the worker that serves the row; -1: none
+}
+
+
+def batch_layout(capacity: int) -> tuple[dict, int]:
+    """Fields of a step batch of ``capacity`` envs: ``name -> (offset, shape,
+    dtype)`` (``in_*`` from :data:`STEP_INPUTS`, ``out_*`` from
+    :data:`STEP_FIELDS` and ``out_status``), and the buffer size in bytes."""
+    fields = {"in_" + k: v for k, v in STEP_INPUTS.items()}
+    fields |= {"out_" + k: v for k, v in STEP_FIELDS.items()} | {"out_status": ((), np.int8)}
+    layout, offset = {}, 0
+    for name, (shape, dtype) in fields.items():
+        dtype = np.dtype(dtype)
+        layout[name] = (offset, (capacity,) + shape, dtype)
+        size = capacity * math.prod(shape) * dtype.itemsize
+        offset += -(-size // 64) * 64  # each field on its own cache lines
+    return layout, offset
+
+
+def batch_views(buf, capacity: int) -> dict[str, np.ndarray]:
+    layout, _ = batch_layout(capacity)
+    return {
+        name: np.ndarray(shape, dtype, buffer=buf, offset=off)
+        for name, (off, shape, dtype) in layout.items()
+    }
+
+
+def _unlink_quietly(path: str) -> None:
+    with contextlib.suppress(OSError):
+        os.unlink(path)
+
+
+class StepBatch:
+    """The main process's step batch: numpy arrays over a buffer in shared memory
+    (``shared``: a file mapped by the workers, named in their requests as ``ref``)
+    or over this process's memory (the in-process game reads the arrays)."""
+
+    _count = 0
+
+    def __init__(self, capacity: int, shared: bool):
+        self.capacity = capacity
+        _, size = batch_layout(capacity)
+        self.path = None
+        if shared:
+            StepBatch._count += 1
+            self.path = os.path.join(_tmp_dir(), f"acm_batch_{os.getpid()}_{StepBatch._count}.bin")
+            with open(self.path, "w+b") as f:
+                f.truncate(size)
+                self._buf = mmap.mmap(f.fileno(), size)
+            # removed at close, or when dropped, or at exit (a bridge never closed)
+            self._unlink = weakref.finalize(self, _unlink_quietly, self.path)
+        else:
+            self._buf = bytearray(size)
+        self.arrays = batch_views(self._buf, capacity)
+        self.ref = (self.path, capacity) if shared else self.arrays
+
+    def close(self) -> None:
+        self.arrays = self.ref = None
+        if self.path is not None:
+            self._unlink()
+            with contextlib.suppress(BufferError):  # views still held: freed with them
+                self._buf.close()
+
+
 class Game:
     """The JSBSim pairs of one process, keyed by slot (see the module docstring).
 
@@ -440,16 +518,18 @@ class Game:
         self.root = root
         self.spares: list = []  # freed FGFDMExec pairs, reused by new slots
         self.max_spares = spares
-        _sweep_ic_files()
+        _sweep_stale_files()
         fd, self.ic_path = tempfile.mkstemp(
             prefix=f"acm_ic_{os.getpid()}_", suffix=".xml", dir=_tmp_dir()
         )
         os.close(fd)
         self.fault_after = None  # test hook: os._exit after this many steps
+        self._batch = (None, None, None)  # (ref, mmap, arrays) of the mapped step batch
 
     def close(self):
         self.slots.clear()
         self.spares.clear()
+        self._batch = (None, None, None)
         with contextlib.suppress(OSError):  # already swept by another pool
             os.unlink(self.ic_path)
 
@@ -568,6 +648,39 @@ class Game:
                 out[f][i] = v[r]
         return status, out
 
+    def step_rows(self, batch, cfg, n: int, autoreset: bool, worker: int) -> int:
+        """:meth:`step` of the rows of the step batch (:class:`StepBatch`) that
+        ``in_owner`` gives to ``worker``, replies written into the same rows.
+        ``batch``: the batch's arrays, or ``(path, capacity)`` of its shared file
+        (mapped at first sight, kept while it stays the batch). Returns the rows."""
+        arrays = self._attach(batch)
+        idx = np.flatnonzero(arrays["in_owner"][:n] == worker)
+        status, out = self.step(
+            cfg,
+            arrays["in_slot"][idx],
+            arrays["in_ep"][idx],
+            arrays["in_t"][idx],
+            arrays["in_action"][idx],
+            arrays["in_psi"][idx],
+            autoreset,
+        )
+        arrays["out_status"][idx] = status
+        for f, v in out.items():
+            arrays["out_" + f][idx] = v
+        return len(idx)
+
+    def _attach(self, batch) -> dict:
+        if isinstance(batch, dict):
+            return batch
+        if self._batch[0] != batch:
+            path, capacity = batch
+            _, size = batch_layout(capacity)
+            self._batch = (None, None, None)  # the old mapping goes with its views
+            with open(path, "r+b") as f:
+                buf = mmap.mmap(f.fileno(), size)
+            self._batch = (tuple(batch), buf, batch_views(buf, capacity))
+        return self._batch[2]
+
     def raw_state(self, slot: int) -> np.ndarray:
         """The last raw state ``[2, NRAW]`` of ``slot`` (tests and debugging)."""
         return self.slots[int(slot)].raw.copy()
@@ -621,8 +734,9 @@ def _tmp_dir() -> str:
     return shm if os.path.isdir(shm) and os.access(shm, os.W_OK) else tempfile.gettempdir()
 
 
-def _sweep_ic_files() -> None:
-    """Remove initial-condition files left by processes that died (killed workers)."""
+def _sweep_stale_files() -> None:
+    """Remove initial-condition and step-batch files left by processes that died
+    (killed workers, a killed main process)."""
     d = _tmp_dir()
     try:
         names = os.listdir(d)
@@ -630,7 +744,8 @@ def _sweep_ic_files() -> None:
         return
     for name in names:
         parts = name.split("_")
-        if len(parts) < 4 or not name.startswith("acm_ic_") or not parts[2].isdigit():
+        prefix_ok = name.startswith(("acm_ic_", "acm_batch_"))
+        if len(parts) < 4 or not prefix_ok or not parts[2].isdigit():
             continue
         try:
             os.kill(int(parts[2]), 0)
@@ -813,6 +928,7 @@ class Bridge:
         }  # fmt: skip
         self._local = _LocalGame() if workers == 0 else None
         self._local_busy_s = 0.0
+        self._batch: StepBatch | None = None
         self._closed = False
         self._workers = [_Worker(k) for k in range(workers)]
         try:
@@ -856,10 +972,10 @@ class Bridge:
     def step(self, cfg, slots, eps, ts, actions, psi, prev_obs, autoreset: bool) -> dict:
         """One agent step of every env (see :meth:`Game.step`); a dead worker's
         envs end as crashes of both aircraft (restarted from ``psi`` when
-        ``autoreset``) and the worker is restarted."""
+        ``autoreset``) and the worker is restarted. The batch goes to the workers
+        through the shared :class:`StepBatch`."""
         slots = np.asarray(slots, np.int64)
         eps, ts = np.asarray(eps, np.int32), np.asarray(ts, np.int32)
-        actions, psi = np.asarray(actions, np.float32), np.asarray(psi, np.float32)
         prev_obs = np.asarray(prev_obs, np.float32)
         n = len(slots)
         if len(np.unique(slots)) != n:
@@ -870,50 +986,51 @@ class Bridge:
         with self._lock:
             t_start = time.perf_counter()
             self._free_pending()
-            out = _empty(n)
             todo = np.ones(n, bool)
-            crash_rows = []
+            frozen, crash_rows = [], []
             for i in range(n) if self._lost else ():
                 lost = self._lost.get(int(slots[i]))
                 if lost is not None and lost[0] == eps[i]:
                     todo[i] = False
                     if lost[1] and not autoreset:  # already ended: frozen
-                        out["obs"][i] = out["term_obs"][i] = prev_obs[i]
-                        out["done"][i], out["winner"][i] = True, NO_WINNER
-                        out["ep"][i], out["t"][i] = eps[i], ts[i]
+                        frozen.append(i)
                     else:
                         crash_rows.append(i)
-            groups = self._groups(slots, todo)
+            batch = self._step_batch(n)
+            a = batch.arrays
+            a["in_slot"][:n], a["in_ep"][:n], a["in_t"][:n] = slots, eps, ts
+            a["in_action"][:n], a["in_psi"][:n] = actions, psi
+            owner = np.where(todo, slots % self.n_workers if self.n_workers else 0, -1)
+            a["in_owner"][:n] = owner
+            workers = np.flatnonzero(np.bincount(owner[todo], minlength=1)).tolist()
             replies, dead = self._call_all(
-                {
-                    k: (
-                        "step",
-                        cfg,
-                        slots[idx],
-                        eps[idx],
-                        ts[idx],
-                        actions[idx],
-                        psi[idx],
-                        autoreset,
-                    )
-                    for k, idx in groups.items()
-                }
+                {k: ("step_rows", batch.ref, cfg, n, autoreset, k) for k in workers}
             )
-            for k, (status, part) in replies.items():
-                idx = groups[k]
-                if np.any(status == _STALE):
-                    i = idx[np.flatnonzero(status == _STALE)[0]]
-                    raise RuntimeError(
-                        f"acm: stale env state for slot {slots[i]} (episode {eps[i]}, step "
-                        f"{ts[i]}): its simulator has moved on. A host simulator cannot "
-                        "branch: step each env state once, in order."
-                    )
-                for f, v in part.items():
-                    out[f][idx] = v
+            answered = np.zeros(max(self.n_workers, 1) + 1, bool)  # [-1]: no worker
+            answered[list(replies)] = True
+            served = answered[owner]
+            status = a["out_status"][:n]
+            stale = np.flatnonzero(served & (status == _STALE))
+            if len(stale):
+                i = stale[0]
+                raise RuntimeError(
+                    f"acm: stale env state for slot {slots[i]} (episode {eps[i]}, step "
+                    f"{ts[i]}): its simulator has moved on. A host simulator cannot "
+                    "branch: step each env state once, in order."
+                )
+            out = {f: a["out_" + f][:n].copy() for f in STEP_FIELDS}
+            if not served.all():
+                for v in out.values():
+                    v[~served] = 0
+            for i in frozen:
+                out["obs"][i] = out["term_obs"][i] = prev_obs[i]
+                out["done"][i], out["winner"][i] = True, NO_WINNER
+                out["ep"][i], out["t"][i] = eps[i], ts[i]
             for k in dead:
-                crash_rows.extend(groups[k].tolist())
+                crash_rows.extend(np.flatnonzero(owner == k).tolist())
             if crash_rows:
                 rows = np.array(sorted(crash_rows))
+                psi = np.asarray(psi, np.float32)
                 self._crash(cfg, rows, slots, eps, ts, psi, prev_obs, autoreset, out)
             self._slot_ep.update(zip(slots.tolist(), out["ep"].tolist(), strict=True))
             if autoreset:
@@ -960,8 +1077,19 @@ class Bridge:
             w.stop()
         if self._local is not None:
             self._local.close()
+        if self._batch is not None:
+            self._batch.close()
 
     # -- internals -------------------------------------------------------------------
+    def _step_batch(self, n: int) -> StepBatch:
+        """The step batch, grown (doubled) to hold ``n`` envs."""
+        if self._batch is None or self._batch.capacity < n:
+            capacity = max(n, 2 * self._batch.capacity if self._batch else 0)
+            if self._batch is not None:
+                self._batch.close()
+            self._batch = StepBatch(capacity, shared=self._local is None)
+        return self._batch
+
     def _allocate(self, n: int) -> int:
         base = self._next_slot
         self._next_slot += n
