@@ -16,6 +16,11 @@ Pieces
     scenario -> initial condition mapping, and the rules (observation, reward,
     win/tie/loss), vectorised in numpy over the slots of a request. It runs in a
     worker process, or in the main process when ``workers == 0``.
+:class:`StepBatch`
+    A step's inputs and replies for the whole batch, as numpy arrays over one
+    buffer in shared memory (a file in ``/dev/shm`` that every worker maps): the
+    main process writes the batch once, each worker reads and answers only its
+    own rows, and the messages that start and end a step are a few bytes.
 :class:`Bridge`
     The main-process pool: hands out slot ids to call sites, routes every request
     to the workers (slot ``s`` lives in worker ``s % workers``; requests to all

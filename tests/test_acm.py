@@ -247,6 +247,41 @@ def test_duplicate_stale_and_replayed_requests():
     np.testing.assert_array_equal(again["obs"], out["obs"])
 
 
+def test_shared_step_batch_grows_and_matches_in_process():
+    """The step batch in shared memory: replies equal the in-process game's, a larger
+    batch grows the buffer (workers map the new one), a reply is the caller's own
+    copy (the next step does not change it), and the file goes with the bridge."""
+    cfg = (50, 12, 1.0 / 60, 10.0)
+    spec = envs_jax.make("acm", workers=0).spec
+    rng = np.random.default_rng(4)
+    shared, local = host.Bridge(2), host.get_bridge(0)
+    capacities = []
+    try:
+        for n in (2, 5):  # the second batch outgrows the first buffer
+            psi = np.asarray(spec.sample_psi(jax.random.PRNGKey(n), (n,)), np.float32)
+            act = rng.uniform(-1, 1, (3, n, 2, 4)).astype(np.float32)
+            runs = []
+            for bridge in (shared, local):
+                site = bridge.new_site()
+                slots, eps, obs = bridge.reset(site, cfg, psi)
+                ts, outs = np.zeros(n, np.int32), []
+                for a in act:
+                    outs.append(bridge.step(cfg, slots, eps, ts, a, psi, obs, True))
+                    eps, ts, obs = outs[-1]["ep"], outs[-1]["t"], outs[-1]["obs"]
+                runs.append(outs)
+            capacities.append(shared._batch.capacity)
+            assert capacities[-1] >= n and os.path.exists(shared._batch.path)
+            for out_shared, out_local in zip(*runs, strict=True):
+                for k in out_local:
+                    np.testing.assert_array_equal(out_shared[k], out_local[k], err_msg=k)
+            assert not np.array_equal(runs[0][0]["obs"], runs[0][1]["obs"])  # own copies
+        path = shared._batch.path
+    finally:
+        shared.close()
+    assert capacities[1] > capacities[0]
+    assert not os.path.exists(path)
+
+
 def test_diverged_simulation_ends_the_episode_only():
     env = envs_jax.make("acm", workers=0, **FAST)
     psi = jnp.asarray(_scenarios()[[2, 2]])  # the same scenario twice
