@@ -233,11 +233,18 @@ def main(argv=None) -> int:
         help="skip the plain loop in several processes (the scaling yardstick)",
     )
     p.add_argument(
+        "--pin",
+        action="store_true",
+        help="pin each worker to one CPU (sets ACM_PIN_WORKERS=1, see jsbsim_bridge)",
+    )
+    p.add_argument(
         "--direct",
         action="store_true",
         help="also step each bridge from plain Python, without JAX (a diagnosis)",
     )
     a = p.parse_args(argv)
+    if a.pin:
+        os.environ["ACM_PIN_WORKERS"] = "1"
     if a.platform != "default":
         os.environ["JAX_PLATFORMS"] = a.platform
     import jax

@@ -841,6 +841,20 @@ class WorkerDied(Exception):
     pool restarts it and ends the episodes it held."""
 
 
+PIN_ENV = "ACM_PIN_WORKERS"
+
+
+def _pinned_cpu(index: int) -> set[int] | None:
+    """With ``ACM_PIN_WORKERS=1`` in the environment, worker ``index`` runs on one
+    CPU of this process's set, the first CPU left to the main process while
+    there are more CPUs than workers can use (an experiment against the
+    scheduler moving workers around; off by default)."""
+    if os.environ.get(PIN_ENV) != "1" or not hasattr(os, "sched_getaffinity"):
+        return None
+    cpus = sorted(os.sched_getaffinity(0))
+    return {cpus[(index + 1) % len(cpus)]}
+
+
 class _Worker:
     """A worker process and its end of a socket pair."""
 
@@ -859,6 +873,10 @@ class _Worker:
         theirs.close()
         self.conn = Connection(ours.detach())
         self.pid = self.proc.pid
+        cpus = _pinned_cpu(index)
+        if cpus is not None:
+            with contextlib.suppress(OSError):  # not allowed here: left unpinned
+                os.sched_setaffinity(self.pid, cpus)
         self.busy_s = 0.0  # the worker's time on its last request
 
     def send(self, *msg) -> None:
