@@ -20,10 +20,11 @@ limit=${PART_TIMEOUT:-0}
 part_acm() {
   local workers="0,1,2"
   for w in 4 8 16 32 64; do [ "$w" -le "$cores" ] && workers="$workers,$w"; done
-  # 32 envs a core, medians of 3: enough work that the 16-worker setting is not
-  # timed on a handful of milliseconds. It ran past 130 s on 16 cores while
-  # resets still went to one worker after another: give it PART_TIMEOUT=300.
-  timeout "$limit" python benchmarks/acm_bridge.py --envs $((32 * cores)) --steps 30 --workers "$workers" --repeats 3
+  # 16 envs a worker (the scaling with every count, against the plain loop in as
+  # many processes), then 64 a worker at 1 and every core; --direct also steps
+  # the bridge without JAX. About 2 minutes on 16 cores (docs/benchmarks.md).
+  timeout "$limit" python benchmarks/acm_bridge.py --envs $((16 * cores)) --steps 20 --workers "$workers" --repeats 1 --direct
+  timeout "$limit" python benchmarks/acm_bridge.py --envs $((64 * cores)) --steps 10 --workers "1,$cores" --repeats 1 --direct
 }
 
 part_batches() {
