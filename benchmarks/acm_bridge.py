@@ -25,8 +25,10 @@ An agent step is one aircraft advanced 0.2 s (12 JSBSim steps at 60 Hz); an env
 step is two agent steps. Overhead = bridge (in-process, ``workers=0``) time over
 plain-loop time, minus 1. A second table splits a step call of the bridge into
 the busiest worker's own time and the rest (messages, the main process's share,
-waiting), and gives the time of a jitted reset of every env alone (timed apart,
-after each run). Every repeat runs all settings one after the other;
+waiting), sets the mean worker's time beside the busiest's (the lockstep's cost:
+each step waits for the slowest), and gives the time of a jitted reset of every
+env alone (timed apart, after each run); ``--direct`` adds the same steps driven
+from plain Python, without JAX. Every repeat runs all settings one after the other;
 the table shows median times, and the overhead and speedups are medians over
 repeats of the ratio of two runs side by side (timings on shared machines are
 noisy). Last line: one flat JSON object.
