@@ -2,6 +2,7 @@
 host bookkeeping (one callback per step, duplicates, stale states), the win
 geometry on hand-built states, and a tiny GEMS run through the trainer."""
 
+import contextlib
 import json
 import math
 import os
@@ -506,3 +507,30 @@ def test_scripted_pilot_beats_random_actions():
     )
     win, tie, loss = res.wtl()
     assert win >= 0.5 and loss == 0.0, (win, tie, loss)
+
+
+def test_files_of_dead_processes_are_swept():
+    """Initial-condition and step-batch files of a process that died (a killed
+    worker or main process) go at the next start of a game; a live one's stay."""
+    import subprocess
+    import sys
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()  # its pid is free now
+    d = host._tmp_dir()
+    names = {
+        f"acm_ic_{dead.pid}_abc.xml": False,
+        f"acm_batch_{dead.pid}_1.bin": False,
+        f"acm_batch_{os.getpid()}_999.bin": True,  # this process: alive
+    }
+    for name in names:
+        with open(os.path.join(d, name), "w") as f:
+            f.write("x")
+    try:
+        host._sweep_stale_files()
+        for name, kept in names.items():
+            assert os.path.exists(os.path.join(d, name)) == kept, name
+    finally:
+        for name in names:
+            with contextlib.suppress(OSError):
+                os.unlink(os.path.join(d, name))
