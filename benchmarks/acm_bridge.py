@@ -122,23 +122,20 @@ def time_bridged(fn, psi, actions):
     return time.perf_counter() - t0, np.asarray(done)
 
 
-def direct_steps(env, psi, actions) -> tuple[float, dict]:
+def direct_steps(env, psi, actions) -> float:
     """The bridge stepped from plain Python, no JAX (``--direct``): the same reset
     and steps as the jitted scan, through ``Bridge.reset`` and ``Bridge.step``
-    directly. Returns the time of the steps alone and their step profile; set
-    beside the jitted run it tells the bridge's own cost from JAX's share."""
+    directly. Returns the time of the steps alone; set beside the jitted run it
+    tells the bridge's own cost from JAX's share."""
     bridge, cfg = env.bridge, env._cfg()
     site = bridge.new_site()
     slots, eps, obs = bridge.reset(site, cfg, psi)
     ts = np.zeros(len(psi), np.int32)
-    before = dict(bridge.step_profile)
     t0 = time.perf_counter()
     for act in actions:
         out = bridge.step(cfg, slots, eps, ts, act, psi, obs, True)
         eps, ts, obs = out["ep"], out["t"], out["obs"]
-    elapsed = time.perf_counter() - t0
-    prof = {k: v - before[k] for k, v in bridge.step_profile.items()}
-    return elapsed, prof
+    return time.perf_counter() - t0
 
 
 def plain_loop(host, psi, actions, done, dt: float, spa: int, barrier=None):
@@ -289,7 +286,7 @@ def main(argv=None) -> int:
             jax.block_until_ready(resets[w](psi))
             reset_s[w].append(time.perf_counter() - t0)
             if w in direct:
-                direct[w].append(direct_steps(envs[w], psi, actions)[0])
+                direct[w].append(direct_steps(envs[w], psi, actions))
         for n in procs:
             times[f"plain{n}"].append(plain_loop_procs(n, psi, actions, done_ref, dt, spa))
     med = {k: statistics.median(v) for k, v in times.items()}

@@ -1140,15 +1140,12 @@ class Bridge:
     def _worker_of(self, slot) -> int:
         return int(slot) % self.n_workers if self.n_workers else 0
 
-    def _groups(self, slots, mask=None) -> dict[int, np.ndarray]:
-        keep = np.ones(len(slots), bool) if mask is None else mask
+    def _groups(self, slots) -> dict[int, np.ndarray]:
+        """The rows of ``slots`` each worker holds (resets and frees)."""
         if not self.n_workers:
-            idx = np.flatnonzero(keep)
-            return {0: idx} if len(idx) else {}
+            return {0: np.arange(len(slots))} if len(slots) else {}
         owner = np.asarray(slots, np.int64) % self.n_workers
-        return {
-            k: idx for k in range(self.n_workers) if len(idx := np.flatnonzero(keep & (owner == k)))
-        }
+        return {k: idx for k in range(self.n_workers) if len(idx := np.flatnonzero(owner == k))}
 
     def _call(self, k: int, op: str, *args):
         if self._local is not None:
