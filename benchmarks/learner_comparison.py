@@ -28,17 +28,8 @@ import numpy as np
 
 from gemsjax.cli import configure_runtime
 from gemsjax.config import PPOConfig, SACConfig, TrainConfig
+from gemsjax.evaluation.stats import bootstrap_interval
 from gemsjax.run import train
-
-
-def bootstrap_interval(x, reps: int = 10_000, seed: int = 0) -> tuple[float, float]:
-    """95% percentile-bootstrap interval of the mean of ``x`` (over seeds)."""
-    x = np.asarray(x, np.float64)
-    if len(x) < 2:
-        return float(x.mean()), float(x.mean())
-    rng = np.random.default_rng(seed)
-    means = rng.choice(x, (reps, len(x))).mean(1)
-    return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
 
 
 def run_one(args, env: str, learner: str) -> tuple[dict, float | None]:

@@ -32,7 +32,7 @@ import numpy as np
 
 from gemsjax.checkpoint import AGENT, CONFIG
 from gemsjax.cli import configure_runtime
-from gemsjax.evaluation import output, tournament
+from gemsjax.evaluation import output, stats, tournament
 from gemsjax.evaluation.report import interim_rows
 from gemsjax.run import WATCHDOG_EXIT
 
@@ -164,8 +164,9 @@ def train_method(args, algo: str, run_dir: Path, log) -> float:
     raise AssertionError("unreachable")
 
 
-def report(args, rr, train_seconds: dict[str, float]) -> str:
+def report(args, rr, train_seconds: dict[str, float], agent_rows: list[dict]) -> str:
     paper = PAPER_TABLE1.get(args.env, {})
+    wins = stats.seed_scores(agent_rows, rr.trained)
     lines = [
         f"# Reproduction on {args.env}",
         "",
@@ -174,10 +175,11 @@ def report(args, rr, train_seconds: dict[str, float]) -> str:
         "policies). Command: `python benchmarks/reproduce.py " + " ".join(args.argv) + "`.",
         "",
         "Mean Win:Tie:Lose % against the other methods (the paper's Table 1 layout);"
-        " ± is the standard deviation over a method's seeds.",
+        " ± is the standard deviation over a method's seeds; the interval is a"
+        " bootstrap 95% interval of the mean win % over seeds.",
         "",
-        "| method | ours W:T:L | paper W:T:L | training s after compiling |",
-        "|---|---|---|---|",
+        "| method | ours W:T:L | win % 95% interval | paper W:T:L | training s after compiling |",
+        "|---|---|---|---|---|",
     ]
     for m in rr.trained:
         o = rr.overall[m]["vs_others"]
@@ -187,7 +189,11 @@ def report(args, rr, train_seconds: dict[str, float]) -> str:
         )
         p = paper.get(m)
         theirs = " : ".join(str(v) for v in p) if p else "–"
-        lines.append(f"| {LABELS.get(m, m)} | {ours} | {theirs} | {train_seconds.get(m, 0):.0f} |")
+        lo, hi = stats.bootstrap_interval(wins[m]) if len(wins[m]) else (np.nan, np.nan)
+        lines.append(
+            f"| {LABELS.get(m, m)} | {ours} | [{lo:.0f}, {hi:.0f}] | {theirs} | "
+            f"{train_seconds.get(m, 0):.0f} |"
+        )
     gems = rr.overall.get("gems", {}).get("vs_others")
     if gems:
         lines += ["", "GEMS's win rate against each other method's, head to head:", ""]
@@ -278,7 +284,7 @@ def main(argv=None):
     )
     final_mark = min(r.config.num_epochs * r.config.steps_per_epoch for r in rr.runs)
     output.write_interim(interim_rows(rrs, rr, final_mark), args.env, out)
-    text = report(args, rr, seconds)
+    text = report(args, rr, seconds, stats.read_agent_rows(out / "agents.csv"))
     (out / "report.md").write_text(text)
     print(text)
     flat = {}

@@ -106,6 +106,17 @@ class TrainConfig:
     get an outcome (scored_share; docs/benchmarks.md). 0: a generation plays
     every scenario from its start for a whole episode limit (rollout_len x
     rollouts_per_epoch steps), the layout before this option."""
+    pool_envs: int | None = None
+    """With --epoch-steps N > 0: the envs of the pool; None: scenarios x
+    envs-per-scenario (every scenario starts in the first wave of a generation).
+    An env steps N / pool_envs times a generation, so a smaller pool plays more
+    of its episodes from start to end inside the generation that issued them:
+    with P envs and episodes of L steps about P x L of a generation's N steps
+    are in episodes it cannot credit (begun before it or running on after it).
+    The paper's learner steps one env at a time, so nearly every episode counts
+    there. A pool smaller than the population plays the queue in a random order
+    drawn each generation (which scenarios go unplayed is then chance, not their
+    index). 0 epoch steps: must be unset."""
     mutation_rate: float = 0.1
     """Probability that a child is crossed with a random scenario (Table 9)."""
     genopt_rows: int = 16
@@ -181,8 +192,16 @@ class TrainConfig:
 
     # -- derived sizes ---------------------------------------------------------
     @property
-    def batch_envs(self) -> int:
+    def population_envs(self) -> int:
+        """Envs of one pass over the population: scenarios x envs-per-scenario."""
         return self.scenarios * self.envs_per_scenario
+
+    @property
+    def batch_envs(self) -> int:
+        """Envs that step at once: the pool's with --epoch-steps, else one pass."""
+        if self.epoch_steps and self.pool_envs is not None:
+            return self.pool_envs
+        return self.population_envs
 
     @property
     def steps_per_epoch(self) -> int:
@@ -378,8 +397,20 @@ def resolve(config: TrainConfig) -> TrainConfig:
         else min(game.rollout_len, spec.max_steps)
     )
     rollouts = config.rollouts_per_epoch
+    pool_envs = config.pool_envs
+    if pool_envs is not None and (
+        isinstance(pool_envs, bool) or not isinstance(pool_envs, int) or pool_envs < 1
+    ):
+        raise ValueError(f"--pool-envs must be an integer >= 1, got {pool_envs!r}")
+    if pool_envs is not None and not epoch_steps:
+        raise ValueError(
+            f"--pool-envs {pool_envs}: only a pool (--epoch-steps > 0) has one; with "
+            "--epoch-steps 0 every scenario's envs play it (--envs-per-scenario)"
+        )
     if epoch_steps:
-        rollout_len, rollouts = _pool_sizes(config, epoch_steps, scenarios, game.rollout_len, spec)
+        if pool_envs is None and isinstance(scenarios, int):
+            pool_envs = scenarios * config.envs_per_scenario
+        rollout_len, rollouts = _pool_sizes(config, epoch_steps, pool_envs, game.rollout_len, spec)
     elif rollouts is None:
         rollouts = math.ceil(spec.max_steps / rollout_len)
     if config.learner not in LEARNERS + ("paper",):
@@ -424,6 +455,7 @@ def resolve(config: TrainConfig) -> TrainConfig:
         rollout_len=rollout_len,
         rollouts_per_epoch=rollouts,
         epoch_steps=epoch_steps,
+        pool_envs=pool_envs,
         snapshot_every=(
             config.snapshot_every if config.snapshot_every is not None else game.snapshot_every
         ),
@@ -438,13 +470,12 @@ def resolve(config: TrainConfig) -> TrainConfig:
     return cfg
 
 
-def _pool_sizes(config: TrainConfig, epoch_steps: int, scenarios, game_len: int, spec):
+def _pool_sizes(config: TrainConfig, epoch_steps: int, envs, game_len: int, spec):
     """``(rollout_len, rollouts_per_epoch)`` of a generation of about ``epoch_steps``
     env steps: every env steps ``epoch_steps / envs`` times (rounded, at least
     once) in rollouts of the given length, else the game's (cut to that many
     steps), as many as come nearest. The learner's batch is kept over the exact
     interval: Ant's Table 8 rollout (36,900 steps) makes its 5e4 one rollout."""
-    envs = scenarios * config.envs_per_scenario
     if not (isinstance(envs, int) and envs >= 1):
         return config.rollout_len or 1, config.rollouts_per_epoch or 1  # refused by _check
     per_env = max(1, (epoch_steps + envs // 2) // envs)
@@ -463,13 +494,13 @@ def _pool_sizes(config: TrainConfig, epoch_steps: int, scenarios, game_len: int,
 def epoch_layout(config: TrainConfig) -> str:
     """A resolved run's generation in words, for its first progress line."""
     c = config
-    sizes = (
-        f"{c.scenarios} scenarios x {c.envs_per_scenario} envs x "
-        f"{c.rollout_len * c.rollouts_per_epoch} steps"
-    )
+    steps = c.rollout_len * c.rollouts_per_epoch
     if not c.epoch_steps:
-        return sizes
-    sizes += ", a pool of envs playing on across generations"
+        return f"{c.scenarios} scenarios x {c.envs_per_scenario} envs x {steps} steps"
+    sizes = (
+        f"{c.scenarios} scenarios, a pool of {c.batch_envs} envs x {steps} steps "
+        "playing on across generations"
+    )
     if c.steps_per_epoch != c.epoch_steps:
         sizes += f"; the whole rollouts nearest --epoch-steps {c.epoch_steps:,}"
     return sizes

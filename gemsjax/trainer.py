@@ -21,15 +21,16 @@ scenario per epoch (``[M, ...]``) and applied with a vmap over ``M``.
 a new population "at each fixed interval of steps" (section 3, Figure 1), the
 interval Table 9's checkpoint interval (appendix D: "the same interval of steps
 as the interval in which curriculum is generated"). A generation is a fixed
-number of env steps whatever ``M`` and the episode limit, and the ``B = M x E``
-envs of :class:`Pool` play on across generations (they live in the train state,
-so a resume goes on with the same episodes):
+number of env steps whatever ``M`` and the episode limit, and the ``B`` envs of
+:class:`Pool` (``M x E`` unless ``--pool-envs``) play on across generations
+(they live in the train state, so a resume goes on with the same episodes):
 
 - *Queue.* Each generation hands out its population through a queue: position
-  ``p`` is scenario ``(p // E) % M``. Every env holds a reservation, the queue
-  position it plays when its episode ends (the reset needs the next ``psi``
-  before the step that ends the episode); at a generation's start env ``b``
-  reserves position ``b``, so the first wave is every scenario ``E`` times, as a
+  ``p`` is scenario ``(p // E) % M`` (of a random order when the pool is smaller
+  than ``M x E``). Every env holds a reservation, the queue position it plays
+  when its episode ends (the reset needs the next ``psi`` before the step that
+  ends the episode); at a generation's start env ``b`` reserves position ``b``,
+  so with ``B = M x E`` the first wave is every scenario ``E`` times, as a
   whole-episode epoch lays them out. When envs finish an episode they start
   their reservation and reserve the next positions in env order (ranks by a
   cumulative sum of the ``done`` flags; the pointer advances by their number).
@@ -59,10 +60,14 @@ so a resume goes on with the same episodes):
   slot a newer checkpoint takes (a library smaller than the run's checkpoints)
   plays on against the newer one.
 - *Size.* ``rollout_len x rollouts_per_epoch x B`` env steps, the nearest whole
-  rollouts to ``epoch_steps`` (:func:`gemsjax.config.resolve`). With fewer steps
-  per env than an episode lasts, most episodes are carried and most scenarios
-  of a generation finish none: at Table 9's 1e4 steps and 200 envs a Pong env
-  plays 50 steps a generation.
+  rollouts to ``epoch_steps`` (:func:`gemsjax.config.resolve`). ``B`` is
+  ``--pool-envs`` (default ``M x E``). With fewer steps per env than an episode
+  lasts, most episodes are carried and most scenarios of a generation finish
+  none: at Table 9's 1e4 steps and 200 envs a Pong env plays 50 steps a
+  generation. A smaller pool plays longer per env (20 envs: 500 steps), so most
+  episodes begin and end in one generation, as with the paper's one env; it
+  takes the queue in a random order each generation, and plays part of the
+  population.
 
 Jit boundary: :func:`make_chunk` returns one function that runs ``n`` generations
 with ``lax.scan`` and is ``vmap``-ed over seeds; the host loop (:mod:`gemsjax.run`)
@@ -101,7 +106,7 @@ class TrainState:
 
 @struct.dataclass
 class Pool:
-    """The envs of a run with ``--epoch-steps`` (leading axis ``B = M x E``), carried
+    """The envs of a run with ``--epoch-steps`` (leading axis ``B``, ``--pool-envs``), carried
     from one generation to the next (see the module docstring)."""
 
     env_state: Any  # AutoResetState; its psi: the env's reservation (what it restarts from)
@@ -194,6 +199,11 @@ def make_learner(config: TrainConfig, curriculum: Curriculum | None = None, mesh
             config.genopt_grad_lr,
         )
     how = parallel.placement(mesh, config.num_seeds, config.scenarios)
+    if how == "batch" and config.epoch_steps and config.batch_envs % mesh.size:
+        raise ValueError(
+            f"--pool-envs {config.batch_envs}: the pool's envs are spread over the "
+            f"{mesh.size} devices; give a multiple of {mesh.size}"
+        )
     return Learner(
         config,
         envs_jax.AutoReset(base_env),
@@ -229,7 +239,7 @@ def init_state(learner: Learner, key: jax.Array) -> TrainState:
 def _init_pool(learner: Learner, sc, learn_weight, key) -> Pool:
     cfg, env = learner.config, learner.env
     slots = jnp.arange(cfg.batch_envs, dtype=jnp.int32)
-    first = slots // cfg.envs_per_scenario  # queue position b: scenario b // E
+    first = (slots // cfg.envs_per_scenario) % cfg.scenarios  # queue position b
     keys = jax.random.split(jax.random.fold_in(key, 1), cfg.batch_envs)
     state, obs = jax.vmap(env.reset)(keys, sc.psi[first])
     return Pool(
@@ -404,13 +414,24 @@ def _begin(pool: Pool, mask, index, sc, learn_weight, generation) -> Pool:
     )
 
 
+def queue_order(key: jax.Array, m: int, b: int, e: int) -> jax.Array:
+    """The order in which a generation (its train state's ``key``) hands out its
+    ``m`` scenarios to a pool of ``b`` envs, ``e`` a scenario. A pool that holds
+    the whole population starts every scenario in its first wave, in order; a
+    smaller one takes them in a random order drawn each generation, so which
+    scenarios go unplayed is chance, not their index."""
+    if b >= m * e:
+        return jnp.arange(m, dtype=jnp.int32)
+    return jax.random.permutation(jax.random.fold_in(key, 0x51), m).astype(jnp.int32)
+
+
 def _pool_epoch(learner: Learner, ts: PoolTrainState):
     """One generation of ``cfg.steps_per_epoch`` env steps on the pool (module
     docstring): the queue, the credit to the scenarios of this generation."""
     cfg, env, cur = learner.config, learner.env, learner.curriculum
     spec, explorer = env.spec, learner.explorer
     M, E, T = cfg.scenarios, cfg.envs_per_scenario, spec.team_size
-    B = M * E
+    B = cfg.batch_envs  # the pool: M x E unless --pool-envs
     key, k_start, k_roll, k_cur = jax.random.split(ts.key, 4)
     k_start, k_first = jax.random.split(k_start)
     sc = cur.scenarios(ts.curriculum)
@@ -418,8 +439,10 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState):
     gen, lib = ts.epoch, ts.library
     seats_of = lambda psi: acting.Seats.of(jax.vmap(env.ego_mask)(psi), T)  # noqa: E731
 
+    order = queue_order(ts.key, M, B, E)
+
     def queue(position):  # the scenario at a queue position of this generation
-        return (position // E) % M
+        return order[(position // E) % M]
 
     # The ego learner's value of each scenario's first observation (SPDL's V(c)),
     # from a fresh reset of each: the pool's envs are mid-episode.

@@ -124,12 +124,13 @@ def clock():
     envs_jax._REGISTRY.pop("clock_test", None)  # other modules list the registered games
 
 
-def simulate(m, e, steps_per_gen, generations, max_steps, fixed_length=None):
+def simulate(m, e, steps_per_gen, generations, max_steps, fixed_length=None, b=None, orders=None):
     """The pool of ``trainer._pool_epoch`` in Python, one env at a time: per
     generation the episodes credited to each scenario, their summed outcome, the
-    carried episodes, whether each scenario was played a step; and the final pool."""
-    b = m * e
-    queue = lambda p: (p // e) % m  # noqa: E731
+    carried episodes, whether each scenario was played a step; and the final pool.
+    ``b`` envs (default ``m x e``) take generation ``g``'s scenarios in the order
+    ``orders[g]`` (default: index order)."""
+    b = m * e if b is None else b
     t = np.zeros(b, int)
     length = np.zeros(b, int)
     result = np.zeros(b, int)
@@ -137,6 +138,8 @@ def simulate(m, e, steps_per_gen, generations, max_steps, fixed_length=None):
     issued = np.zeros(b, int)
     out = []
     for g in range(generations):
+        order = np.arange(m) if orders is None else orders[g]
+        queue = lambda p, order=order: order[(p // e) % m]  # noqa: E731
         lengths, results = population(g, m, max_steps, fixed_length)
         episodes, total, played, carried = np.zeros(m), np.zeros(m), np.zeros(m, bool), 0
         reserved = [queue(i) for i in range(b)]
@@ -169,7 +172,7 @@ def simulate(m, e, steps_per_gen, generations, max_steps, fixed_length=None):
     return out, (t, index, issued)
 
 
-def _clock_run(generations, epoch_steps, max_steps=12, fixed_length=None, **kw):
+def _clock_run(generations, epoch_steps, max_steps=12, fixed_length=None, keys=None, **kw):
     cfg = resolve(
         TrainConfig(
             env="clock_test",
@@ -188,7 +191,15 @@ def _clock_run(generations, epoch_steps, max_steps=12, fixed_length=None, **kw):
     cur = Scripted(spec, 3, generations, max_steps, fixed_length)
     learner = trainer.make_learner(cfg, curriculum=cur)
     states = trainer.init_states(learner, [0])
-    states, metrics = trainer.make_chunk(learner, generations)(states)
+    if keys is None:
+        states, metrics = trainer.make_chunk(learner, generations)(states)
+    else:  # one generation a call, keeping each generation's key
+        chunk, rows = trainer.make_chunk(learner, 1), []
+        for _ in range(generations):
+            keys.append(np.asarray(states.key)[0])
+            states, m = chunk(states)
+            rows.append(m)
+        metrics = jax.tree.map(lambda *x: np.concatenate(x, axis=1), *rows)
     return cfg, jax.tree.map(lambda x: np.asarray(x)[0], states), metrics
 
 
@@ -219,6 +230,30 @@ def test_the_pool_credits_whole_episodes_through_the_queue(clock, fast_compile):
     assert int(states.epoch) == gens and int(states.env_steps) == gens * 48
 
 
+def test_a_pool_smaller_than_the_population_takes_it_in_a_random_order(clock, fast_compile):
+    # 2 envs for 3 scenarios x 2: 24 steps an env a generation, so most episodes
+    # begin and end in one; the queue follows each generation's drawn order.
+    gens, keys = 4, []
+    cfg, states, metrics = _clock_run(gens, epoch_steps=48, pool_envs=2, keys=keys)
+    assert (cfg.batch_envs, cfg.rollout_len, cfg.rollouts_per_epoch) == (2, 4, 6)
+    assert cfg.steps_per_epoch == 48 and "a pool of 2 envs" in epoch_layout(cfg)
+    orders = [np.asarray(trainer.queue_order(jnp.asarray(k), 3, 2, 2)) for k in keys]
+    assert all(sorted(o) == [0, 1, 2] for o in orders)
+    assert any(list(o) != [0, 1, 2] for o in orders)  # not the index order every time
+    want, (t, index, issued) = simulate(3, 2, 24, gens, 12, b=2, orders=orders)
+    cur = states.curriculum
+    for g, (eps, total, n_carried, played) in enumerate(want):
+        np.testing.assert_array_equal(cur["episodes"][g], eps)
+        np.testing.assert_allclose(cur["outcome"][g], total / np.maximum(eps, 1), atol=1e-6)
+        assert np.asarray(metrics.carried_episodes)[0, g] == n_carried
+        np.testing.assert_array_equal(cur["played"][g], played)
+    np.testing.assert_array_equal(states.pool.t, t)
+    np.testing.assert_array_equal(states.pool.index, index)
+    np.testing.assert_array_equal(states.pool.issued, issued)
+    # the full pool keeps the index order
+    np.testing.assert_array_equal(trainer.queue_order(jnp.asarray(keys[0]), 3, 6, 2), [0, 1, 2])
+
+
 def test_the_pool_agrees_with_whole_episode_epochs(clock, fast_compile):
     # Every episode lasts the 8 steps of a generation, so each env ends its episode
     # on the generation's last step and starts the next population at once: the
@@ -240,7 +275,11 @@ def test_epoch_sizes_follow_the_interval():
     pong = resolve(TrainConfig(steps=7_000_000))
     assert pong.epoch_steps == 10_000 and (pong.rollout_len, pong.rollouts_per_epoch) == (50, 1)
     assert pong.steps_per_epoch == 10_000 and pong.num_epochs == 700
-    assert "a pool of envs" in epoch_layout(pong) and "nearest" not in epoch_layout(pong)
+    assert "a pool of 200 envs" in epoch_layout(pong) and "nearest" not in epoch_layout(pong)
+    assert pong.pool_envs == 200 and resolve(TrainConfig(epoch_steps=0)).pool_envs is None
+    small = resolve(TrainConfig(steps=7_000_000, pool_envs=20))
+    assert (small.batch_envs, small.rollout_len, small.rollouts_per_epoch) == (20, 50, 10)
+    assert small.steps_per_epoch == 10_000 and small.scenarios == 200
     volley = resolve(TrainConfig(env="volley"))
     assert volley.steps_per_epoch == 10_000
     adversary = resolve(TrainConfig(env="simple_adversary", steps=3_500_000))
@@ -272,6 +311,8 @@ def test_epoch_sizes_follow_the_interval():
         (dict(rollouts_per_epoch=3), "--rollouts-per-epoch 3: with --epoch-steps 10000"),
         (dict(env="acm", epoch_steps=10_000), "acm's env states live outside JAX"),
         (dict(epoch_steps=0, rollout_len=10, rollouts_per_epoch=2), "shorter than"),
+        (dict(pool_envs=0), "--pool-envs must be an integer >= 1"),
+        (dict(epoch_steps=0, pool_envs=10), "only a pool"),
     ],
 )
 def test_bad_epoch_settings(change, message):

@@ -132,9 +132,7 @@ class PSRO(Curriculum):
             def take(x):  # slots start .. start + chunk - 1
                 return jax.lax.dynamic_slice_in_dim(x, start, chunk)
 
-            per_slot = acting.batched_actor_policy(
-                self.actor, jax.tree.map(take, library.params)
-            )
+            per_slot = acting.batched_actor_policy(self.actor, jax.tree.map(take, library.params))
 
             def opponent(obs, t, key):  # obs [chunk*K, ..., D]: game j*K+k meets slot start+j
                 act = per_slot(obs.reshape((chunk, k) + obs.shape[1:]), t, key)

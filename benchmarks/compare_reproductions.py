@@ -1,0 +1,110 @@
+"""Several ``reproduce.py`` folders side by side: one row per variant, each
+method's mean win % against the variant's other methods with a bootstrap 95%
+interval over seeds, its margin (win - loss %) against the scripted player, and
+GEMS's GenOpt share and scored share (the share of scenarios with an outcome)
+over training, from its metrics.csv.
+
+    python benchmarks/compare_reproductions.py \\
+        "whole, uniform prior, ring 128=runs/sched-before" "pool=runs/sched-after"
+
+Each variant's round robin is its own: a win % compares methods within a row,
+not across rows; the margin against the scripted player compares across rows.
+Prints a Markdown table, then one flat JSON object on its last line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from gemsjax.evaluation.stats import bootstrap_interval, read_agent_rows, seed_scores
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_")
+
+
+def scripted_margin(rows, method: str) -> float:
+    v = [
+        float(r["win"]) - float(r["loss"])
+        for r in rows
+        if r["method"] == method and r["opponent"] == "scripted"
+    ]
+    return float(np.mean(v)) if v else float("nan")
+
+
+def gems_shares(run: Path, marks: int) -> list[tuple[float, float, float]]:
+    """``(env steps, GenOpt share, scored share)`` at ``marks`` points, means over seeds."""
+    path = run / "gems" / "metrics.csv"
+    if not path.is_file():
+        return []
+    by: dict[int, list[tuple[float, float]]] = {}
+    with open(path, newline="") as f:
+        for r in csv.DictReader(f):
+            scored = r.get("scored_share") or "1"  # whole-episode epochs score every scenario
+            by.setdefault(int(float(r["env_steps"])), []).append(
+                (float(r["genopt_share"]), float(scored))
+            )
+    steps = sorted(by)
+    pick = sorted({steps[int(i)] for i in np.linspace(0, len(steps) - 1, marks).round()})
+    return [
+        (s, float(np.mean([a for a, _ in by[s]])), float(np.mean([b for _, b in by[s]])))
+        for s in pick
+    ]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("variants", nargs="+", help="LABEL=FOLDER of a reproduce.py run")
+    ap.add_argument("--marks", type=int, default=5, help="points of GEMS's shares over training")
+    args = ap.parse_args(argv)
+    flat, lines = {}, []
+    for item in args.variants:
+        label, sep, folder = item.rpartition("=")
+        if not sep or not label:
+            ap.error(f"{item!r}: give LABEL=FOLDER")
+        run = Path(folder)
+        if not (run / "agents.csv").is_file():
+            ap.error(f"{folder}: no agents.csv (not a finished reproduce.py folder)")
+        rows = read_agent_rows(run / "agents.csv")
+        methods = sorted({r["method"] for r in rows if r["seed"] != ""})
+        wins = seed_scores(rows, methods)
+        order = sorted(methods, key=lambda m: -wins[m].mean())
+        cells = []
+        for m in methods:
+            lo, hi = bootstrap_interval(wins[m])
+            rank = order.index(m) + 1
+            margin = scripted_margin(rows, m)
+            cells.append(
+                f"{m} {wins[m].mean():.1f} [{lo:.1f}, {hi:.1f}] (#{rank}; scripted {margin:+.0f})"
+            )
+            key = f"{_slug(label)}_{m}"
+            flat[f"{key}_win_pct"] = round(float(wins[m].mean()), 2)
+            flat[f"{key}_win_lo"], flat[f"{key}_win_hi"] = round(lo, 2), round(hi, 2)
+            flat[f"{key}_rank"] = rank
+            flat[f"{key}_scripted_margin_pct"] = round(margin, 2)
+        shares = gems_shares(run, args.marks)
+        share = ", ".join(f"{s / 1e6:.1f}M {g:.2f}/{c:.2f}" for s, g, c in shares) or "–"
+        seeds = len(next(iter(wins.values())))
+        lines.append(f"| {label} | {seeds} | " + " | ".join(cells) + f" | {share} |")
+        if shares:
+            flat[f"{_slug(label)}_gems_final_genopt_share"] = round(shares[-1][1], 3)
+            flat[f"{_slug(label)}_gems_final_scored_share"] = round(shares[-1][2], 3)
+    n = lines[0].count("|") - 4  # the method columns of a row
+    print(
+        "| variant | seeds | "
+        + " | ".join(["method: win % vs the others [95% interval] (rank; vs scripted)"] * n)
+        + " | GEMS GenOpt share / scored share |"
+    )
+    print("|---|---|" + "---|" * n + "---|")
+    print("\n".join(lines))
+    print(json.dumps(flat))
+
+
+if __name__ == "__main__":
+    main()
