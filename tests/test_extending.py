@@ -1,6 +1,6 @@
 """A game and a curriculum added from outside the package, each one file of the
 user's, registered and trained through the command line, then evaluated: what
-the README's "Add a game" and "Add a curriculum" promise."""
+docs/extending.md's "Add a game" and "Add a curriculum" promise."""
 
 import json
 import os
