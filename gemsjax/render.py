@@ -317,7 +317,8 @@ def _mujoco_fields(rec, picks, width) -> list[Image.Image]:
         ) from None
     cam = mujoco.MjvCamera()
     cam.lookat[:] = (0.0, 0.0, 0.3)
-    cam.distance, cam.elevation, cam.azimuth = 7.0, -35.0, 90.0
+    # From -y, so +x points right, as in the top-down drawing (ant 0 on the left).
+    cam.distance, cam.elevation, cam.azimuth = 7.0, -35.0, -90.0
     d = mujoco.MjData(m)
     out = []
     try:
