@@ -16,7 +16,7 @@ from helpers import tiny_config
 
 import envs_jax
 from envs_jax.base import Env, EnvSpec, Gene, TrainDefaults
-from gemsjax import genome, trainer
+from gemsjax import checkpoint, genome, trainer
 from gemsjax.config import PPOConfig, TrainConfig, epoch_layout, resolve
 from gemsjax.curricula import Curriculum
 from gemsjax.run import train
@@ -355,8 +355,6 @@ def test_pool_resume_matches_uninterrupted_run(tmp_path, fast_compile):
     train(dataclasses.replace(POOL, resume=str(part), steps=POOL.steps))
     cfg = resolve(dataclasses.replace(POOL, out=str(full)))
     learner = trainer.make_learner(cfg)
-    from gemsjax import checkpoint
-
     template = trainer.state_shapes(learner, [0])
     a = checkpoint.load_checkpoint(full, cfg, template)
     b = checkpoint.load_checkpoint(part, cfg, template)
