@@ -92,19 +92,19 @@ class TrainConfig:
     """Trained env steps per seed between two generations (the curriculum's next
     population, the ego's checkpoint into the library, a metrics row); None: the
     game's (paper Table 9's checkpoint interval, which appendix D makes the
-    curriculum's too: 1e4 Pong, Volley; 5e4 Ant; 5e3 SimpleAdversary, ours; ACM
-    0). N > 0: the scenarios x envs-per-scenario envs are a pool that plays on
-    across generations; an env whose episode ends takes the next scenario of the
-    current population, and a scenario's outcome G counts only the whole
-    episodes it issued and that ended in its generation (gemsjax.trainer). A
-    generation is rollouts_per_epoch rollouts of rollout_len steps of every env:
-    rollout_len is the game's (at most N / envs), the rollouts the nearest whole
-    number, so the interval is rounded to whole rollouts (the run's first line
-    says by how much). Where an env plays fewer steps a generation than an
-    episode lasts (Pong's default: 50 of up to 300), most episodes end in a later
-    generation and count for no scenario (carried_episodes), and few scenarios
-    get an outcome (scored_share; docs/benchmarks.md). 0: a generation plays
-    every scenario from its start for a whole episode limit (rollout_len x
+    curriculum's too: 1e4 Pong, Volley; 5e4 Ant; 5e3 SimpleAdversary, ours; ACM 0).
+    N > 0: a pool of envs (--pool-envs; default scenarios x envs-per-scenario) plays
+    on across generations; an env whose episode ends takes the next scenario of the
+    current population, and a scenario's outcome G counts only the whole episodes it
+    issued and that ended in its generation (gemsjax.trainer). A generation is
+    rollouts_per_epoch rollouts of rollout_len steps of every env: rollout_len is
+    the game's (at most N / envs), the rollouts the nearest whole number, so the
+    interval is rounded to whole rollouts (the run's first line says by how much).
+    Where an env plays fewer steps a generation than an episode lasts (Pong's
+    default: 50 of up to 300), most episodes end in a later generation and count for
+    no scenario (carried_episodes), and few scenarios get an outcome (scored_share;
+    docs/training.md): a smaller --pool-envs helps. 0: a generation plays every
+    scenario from its start for a whole episode limit (rollout_len x
     rollouts_per_epoch steps), the layout before this option."""
     pool_envs: int | None = None
     """With --epoch-steps N > 0: the envs of the pool; None: scenarios x
