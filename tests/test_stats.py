@@ -1,4 +1,9 @@
-"""Intervals over seeds (gemsjax.evaluation.stats) against direct computations."""
+"""Intervals over seeds (gemsjax.evaluation.stats) against direct computations, and
+benchmarks/compare_reproductions.py over a small made-up reproduce folder."""
+
+import importlib.util
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -54,3 +59,33 @@ def test_seed_scores_average_each_seed_over_the_other_methods():
     np.testing.assert_allclose(got["b"], [20.0, 50.0])
     margin = stats.seed_scores(rows, ["a", "b"], metric="margin")
     np.testing.assert_allclose(margin["a"], [20.0, -45.0])
+
+
+def test_compare_reproductions_reads_the_folders_reproduce_writes(tmp_path, capsys):
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location(
+        "compare_reproductions", root / "benchmarks/compare_reproductions.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    run = tmp_path / "variant"
+    (run / "gems").mkdir(parents=True)
+    head = "method,seed,opponent,opponent_seed,win,tie,loss,return\n"
+    rows = [
+        "gems,0,fsp,0,60,0,40,0", "gems,0,fsp,1,40,0,60,0",
+        "gems,1,fsp,0,80,0,20,0", "gems,1,fsp,1,80,0,20,0",
+        "fsp,0,gems,0,40,0,60,0", "fsp,1,gems,1,20,0,80,0",
+        "gems,0,scripted,,30,0,70,0", "gems,1,scripted,,50,0,50,0",
+        "scripted,,gems,0,70,0,30,0",
+    ]  # fmt: skip
+    (run / "agents.csv").write_text(head + "\n".join(rows) + "\n")
+    metrics = "epoch,seed,env_steps,genopt_share,scored_share\n"
+    metrics += "1,0,100,0.5,1\n1,1,100,0.3,0.5\n2,0,200,0.2,0.1\n2,1,200,0.4,0.3\n"
+    (run / "gems" / "metrics.csv").write_text(metrics)
+    mod.main([f"v1={run}", "--marks", "2"])
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["v1_gems_win_pct"] == 65.0 and out["v1_gems_rank"] == 1
+    assert out["v1_fsp_win_pct"] == 30.0 and out["v1_fsp_rank"] == 2
+    assert out["v1_gems_scripted_margin_pct"] == -20.0
+    assert out["v1_gems_final_genopt_share"] == 0.3 and out["v1_gems_final_scored_share"] == 0.2
+    assert out["v1_gems_win_lo"] <= 65.0 <= out["v1_gems_win_hi"]
