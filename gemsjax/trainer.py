@@ -288,6 +288,44 @@ def _transitions(explorer, seats, step, obs, ego_obs, action, ego_reward, weight
     )
 
 
+def _end_generation(learner: Learner, ts: TrainState, key, sc, ls, stats, per_scenario, **ended):
+    """A generation's end, the same for both layouts: the ego's actor joins the
+    library, the curriculum makes the next population from the ``per_scenario``
+    results (outcome, regret, init_value, episodes, steps: as
+    :class:`EpochResults`) and the metrics row is made. ``ended``: the episodes
+    that ended, scalars (``wins``, ``losses``, ``episodes``, ``carried``) and
+    their summed ego return (``return_sum``). Returns the library, the
+    curriculum state, the env-step counter and the metrics."""
+    cfg, cur = learner.config, learner.curriculum
+    lib = library.add(ts.library, ls.params["actor"])
+    results = EpochResults(**per_scenario, library=lib, params=ls.params)
+    new_cur = cur.update(key, ts.curriculum, results)
+    wins, losses, episodes = ended["wins"], ended["losses"], ended["episodes"]
+    n = jnp.maximum(episodes, 1.0)
+    if results.steps is None:  # every scenario played
+        mean_regret = results.regret.mean()
+    else:  # over the scenarios played a step
+        was_played = (results.steps > 0).astype(jnp.float32)
+        mean_regret = (results.regret * was_played).sum() / jnp.maximum(was_played.sum(), 1.0)
+    env_steps = ts.env_steps + cfg.steps_per_epoch
+    metrics = EpochMetrics(
+        env_steps=env_steps,
+        episodes=episodes,
+        win_rate=wins / n,
+        tie_rate=(episodes - wins - losses) / n,
+        loss_rate=losses / n,
+        mean_regret=mean_regret,
+        mean_return=ended["return_sum"] / n,
+        library_size=lib.size.astype(jnp.float32),
+        genopt_share=(sc.opponent == 0).mean(),
+        extra_steps=cur.extra_steps(new_cur).astype(jnp.float32),
+        carried_episodes=ended["carried"],
+        scored_share=(results.episodes > 0).mean(),
+        learner=jax.tree.map(jnp.mean, stats),
+    )
+    return lib, new_cur, env_steps, metrics
+
+
 def _epoch(learner: Learner, ts: TrainState):
     cfg, env, cur = learner.config, learner.env, learner.curriculum
     spec = env.spec
@@ -356,33 +394,17 @@ def _epoch(learner: Learner, ts: TrainState):
     roll_keys = jax.random.split(k_roll, cfg.rollouts_per_epoch)
     index = jnp.arange(cfg.rollouts_per_epoch, dtype=jnp.int32)
     (ls, _, _, _, counts, regret_sum), stats = jax.lax.scan(rollout, carry, (roll_keys, index))
-    params = ls.params
     wins, losses, episodes, ret_sum = counts
     per_scenario_episodes = jnp.maximum(episodes, 1.0)
     outcome = (wins - losses) / per_scenario_episodes  # mean G per scenario
     steps_per_scenario = cfg.rollout_len * cfg.rollouts_per_epoch * E
     regret = regret_sum / (steps_per_scenario * jnp.maximum(ego_valid.sum(1), 1))
-    lib = library.add(ts.library, params["actor"])
-    results = EpochResults(outcome, regret, init_value, episodes, lib, params)
-    new_cur = cur.update(k_cur, ts.curriculum, results)
-    total_eps = jnp.maximum(episodes.sum(), 1.0)
-    stats = jax.tree.map(jnp.mean, stats)
-    env_steps = ts.env_steps + cfg.steps_per_epoch
-    metrics = EpochMetrics(
-        env_steps=env_steps,
-        episodes=episodes.sum(),
-        win_rate=wins.sum() / total_eps,
-        tie_rate=(episodes - wins - losses).sum() / total_eps,
-        loss_rate=losses.sum() / total_eps,
-        mean_regret=regret.mean(),
-        mean_return=ret_sum.sum() / total_eps,
-        library_size=lib.size.astype(jnp.float32),
-        genopt_share=(sc.opponent == 0).mean(),
-        extra_steps=cur.extra_steps(new_cur).astype(jnp.float32),
-        carried_episodes=jnp.zeros((), jnp.float32),
-        scored_share=(episodes > 0).mean(),
-        learner=stats,
-    )
+    per_scenario = dict(outcome=outcome, regret=regret, init_value=init_value, episodes=episodes)
+    lib, new_cur, env_steps, metrics = _end_generation(
+        learner, ts, k_cur, sc, ls, stats, per_scenario,
+        wins=wins.sum(), losses=losses.sum(), episodes=episodes.sum(),
+        carried=jnp.zeros((), jnp.float32), return_sum=ret_sum.sum(),
+    )  # fmt: skip
     new_ts = TrainState(
         learner=ls,
         library=lib,
@@ -535,34 +557,20 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState):
     (ls, pool, _, _, counts, regret_sum, credit_w), stats = jax.lax.scan(
         rollout, carry, (roll_keys, index)
     )
-    params = ls.params
     wins_b, losses_b, episodes_b, ret_sum = counts
     wins, losses, episodes = wins_b[:M], losses_b[:M], episodes_b[:M]
     outcome = (wins - losses) / jnp.maximum(episodes, 1.0)  # mean G of its whole episodes
     played = credit_w[:M]  # ego agent-steps each scenario was played for
     regret = regret_sum[:M] / jnp.maximum(played, 1.0)
-    lib = library.add(lib, params["actor"])
-    results = EpochResults(outcome, regret, init_value, episodes, lib, params, played)
-    new_cur = cur.update(k_cur, ts.curriculum, results)
     # The training metrics count every episode that ended, carried ones too.
-    total_eps = jnp.maximum(episodes_b.sum(), 1.0)
-    was_played = (played > 0).astype(jnp.float32)
-    env_steps = ts.env_steps + cfg.steps_per_epoch
-    metrics = EpochMetrics(
-        env_steps=env_steps,
-        episodes=episodes_b.sum(),
-        win_rate=wins_b.sum() / total_eps,
-        tie_rate=(episodes_b - wins_b - losses_b).sum() / total_eps,
-        loss_rate=losses_b.sum() / total_eps,
-        mean_regret=(regret * was_played).sum() / jnp.maximum(was_played.sum(), 1.0),
-        mean_return=ret_sum / total_eps,
-        library_size=lib.size.astype(jnp.float32),
-        genopt_share=(sc.opponent == 0).mean(),
-        extra_steps=cur.extra_steps(new_cur).astype(jnp.float32),
-        carried_episodes=episodes_b[M],
-        scored_share=(episodes > 0).mean(),
-        learner=jax.tree.map(jnp.mean, stats),
+    per_scenario = dict(
+        outcome=outcome, regret=regret, init_value=init_value, episodes=episodes, steps=played
     )
+    lib, new_cur, env_steps, metrics = _end_generation(
+        learner, ts, k_cur, sc, ls, stats, per_scenario,
+        wins=wins_b.sum(), losses=losses_b.sum(), episodes=episodes_b.sum(),
+        carried=episodes_b[M], return_sum=ret_sum,
+    )  # fmt: skip
     new_ts = PoolTrainState(
         learner=ls,
         library=lib,
