@@ -26,6 +26,7 @@ import argparse
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -264,26 +265,39 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     methods = list(args.methods) + (list(ABLATIONS) if args.ablations else [])
 
-    def log(msg):
-        print(msg, flush=True)
+    t_start = time.perf_counter()
 
+    def log(msg):
+        print(f"[{time.perf_counter() - t_start:6.0f}s] {msg}", flush=True)
+
+    # Wall seconds of each stage of this call (a resumed stage counts only this
+    # call's part): where a reproduction's time goes besides training.
+    wall = {}
     seconds = {}
     for algo in methods:
+        t0 = time.perf_counter()
         seconds[algo] = train_method(args, algo, out / algo, log)
+        wall[f"{algo}_process"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     rr = tournament.round_robin(
         [(m, out / m) for m in methods], games=args.games, include_scripted=True, log=log
     )
     output.write_results(rr, out)
+    wall["round_robin"] = time.perf_counter() - t0
     # Interim round robins at every snapshot mark (paper 4.3, Figure 6).
     marks = tournament.common_marks(rr.runs)
     if args.interim_marks is not None and len(marks) > args.interim_marks:
         pick = np.linspace(0, len(marks) - 1, args.interim_marks).round().astype(int)
         marks = [marks[i] for i in sorted(set(pick))]
+    t0 = time.perf_counter()
     rrs = tournament.interim_round_robins(
         rr.runs, games=args.interim_games or args.games, marks=marks, log=log
     )
     final_mark = min(r.config.num_epochs * r.config.steps_per_epoch for r in rr.runs)
     output.write_interim(interim_rows(rrs, rr, final_mark), args.env, out)
+    wall["interim"] = time.perf_counter() - t0
+    wall["total"] = time.perf_counter() - t_start
+    log("wall s of this call: " + ", ".join(f"{k} {v:.0f}" for k, v in wall.items()))
     text = report(args, rr, seconds, stats.read_agent_rows(out / "agents.csv"))
     (out / "report.md").write_text(text)
     print(text)
@@ -295,6 +309,8 @@ def main(argv=None):
         flat[f"{m}_{args.env}_{args.steps // 1000}k_s{args.seeds}_train_s"] = round(
             seconds.get(m, 0.0), 1
         )
+    for k, v in wall.items():
+        flat[f"reproduce_{args.env}_wall_{k}_s"] = round(v, 1)
     print(json.dumps(flat))
 
 

@@ -53,6 +53,13 @@ subcommands:
 """
 
 EIGEN_FLAG = "--xla_cpu_multi_thread_eigen"
+SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler"
+CPU_FLAGS = (
+    (EIGEN_FLAG, "GEMSJAX_CPU_MULTI_THREAD_EIGEN"),
+    (SCHEDULER_FLAG, "GEMSJAX_CPU_CONCURRENT_SCHEDULER"),
+)
+"""XLA CPU flags that :func:`configure_runtime` turns off, each with the variable
+that keeps XLA's default."""
 
 
 def _env_on(name: str) -> bool:
@@ -61,17 +68,21 @@ def _env_on(name: str) -> bool:
 
 
 def configure_runtime() -> None:
-    """Two settings for JAX's CPU client, which the command line applies before
-    JAX computes anything (call it first to get them in a program of your own):
+    """Three settings for JAX's CPU client, which the command line applies before
+    JAX computes anything (call it first to get them in a program of your own).
+    Each guards against a wedge: every worker idle and the main thread waiting
+    for good in CpuPjRtRawLoadedExecutable::Execute (gdb) on a program that never
+    finishes.
 
-    - XLA's CPU intra-op (Eigen) thread pool off: it can wedge, every worker idle
-      and the caller waiting for good on a program that never finishes (gdb: all
-      Eigen workers parked in WaitForWork, the main thread in
-      CpuPjRtRawLoadedExecutable::Execute; the same stacks are reported for vmapped
-      programs in PyAutoLabs/PyAutoFit#1528, avoided there by this flag). The
-      trainer's matmuls are small; the pool buys nothing measurable here
-      (docs/performance.md). GEMSJAX_CPU_MULTI_THREAD_EIGEN=1, or the flag given in
-      XLA_FLAGS, keeps it on.
+    - XLA's concurrency-optimized scheduler off: it orders a program's thunks to
+      run side by side; with it on, making ten seeds' GEMS Pong states wedged in 6
+      of 10 fresh processes, with it off in none of 14 (docs/architecture.md).
+      GEMSJAX_CPU_CONCURRENT_SCHEDULER=1, or the flag given in XLA_FLAGS, keeps it.
+    - XLA's CPU intra-op (Eigen) thread pool off: the same stacks are reported for
+      vmapped programs in PyAutoLabs/PyAutoFit#1528, avoided there by this flag.
+      The trainer's matmuls are small; the pool buys nothing measurable here
+      (docs/performance.md). GEMSJAX_CPU_MULTI_THREAD_EIGEN=1, or the flag given
+      in XLA_FLAGS, keeps it on.
     - Synchronous CPU dispatch: the asynchronous dispatch can lose a wake-up and
       leave a program waiting for an array that is never computed
       (jax-ml/jax#25861). The trainer dispatches a few large compiled chunks, so
@@ -80,10 +91,12 @@ def configure_runtime() -> None:
 
     XLA reads XLA_FLAGS when its CPU client is made (JAX's first computation), and
     the dispatch setting is read then too; after that, neither changes anything.
+    The XLA flags name CPU passes only: GPU programs compile as before.
     """
-    flags = os.environ.get("XLA_FLAGS", "")
-    if EIGEN_FLAG not in flags and not _env_on("GEMSJAX_CPU_MULTI_THREAD_EIGEN"):
-        os.environ["XLA_FLAGS"] = f"{flags} {EIGEN_FLAG}=false".strip()
+    for flag, keep in CPU_FLAGS:
+        flags = os.environ.get("XLA_FLAGS", "")
+        if flag not in flags and not _env_on(keep):
+            os.environ["XLA_FLAGS"] = f"{flags} {flag}=false".strip()
     jax.config.update("jax_cpu_enable_async_dispatch", _env_on("JAX_CPU_ENABLE_ASYNC_DISPATCH"))
 
 

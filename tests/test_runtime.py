@@ -1,7 +1,7 @@
 """Process-wide settings that the command line makes (``configure_runtime``):
-synchronous CPU dispatch (jax-ml/jax#25861 hangs) and no multithreaded Eigen pool
-(its wedges), unless the user's environment says otherwise; importing gemsjax
-makes none."""
+synchronous CPU dispatch (jax-ml/jax#25861 hangs), no multithreaded Eigen pool and
+no concurrency-optimized scheduler (their wedges), unless the user's environment
+says otherwise; importing gemsjax makes none."""
 
 import os
 import subprocess
@@ -35,29 +35,48 @@ EIGEN_PROBE = (
 )
 
 
+EIGEN_OFF = "--xla_cpu_multi_thread_eigen=false"
+SCHED_OFF = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+
+
 @pytest.mark.parametrize(
     "xla_flags, keep, expected",
     [
-        (None, None, "--xla_cpu_multi_thread_eigen=false"),
+        (None, {}, f"{EIGEN_OFF} {SCHED_OFF}"),
         (
             "--xla_force_host_platform_device_count=2",
-            None,
-            "--xla_force_host_platform_device_count=2 --xla_cpu_multi_thread_eigen=false",
+            {},
+            f"--xla_force_host_platform_device_count=2 {EIGEN_OFF} {SCHED_OFF}",
         ),
-        ("--xla_cpu_multi_thread_eigen=true", None, "--xla_cpu_multi_thread_eigen=true"),
-        (None, "1", ""),
+        (
+            "--xla_cpu_multi_thread_eigen=true",
+            {},
+            f"--xla_cpu_multi_thread_eigen=true {SCHED_OFF}",
+        ),
+        (
+            "--xla_cpu_enable_concurrency_optimized_scheduler=true",
+            {},
+            f"--xla_cpu_enable_concurrency_optimized_scheduler=true {EIGEN_OFF}",
+        ),
+        (None, {"GEMSJAX_CPU_MULTI_THREAD_EIGEN": "1"}, SCHED_OFF),
+        (None, {"GEMSJAX_CPU_CONCURRENT_SCHEDULER": "1"}, EIGEN_OFF),
+        (
+            None,
+            {"GEMSJAX_CPU_MULTI_THREAD_EIGEN": "1", "GEMSJAX_CPU_CONCURRENT_SCHEDULER": "yes"},
+            "",
+        ),
     ],
 )
-def test_eigen_pool_is_off_unless_the_environment_says(xla_flags, keep, expected):
+def test_cpu_flags_are_off_unless_the_environment_says(xla_flags, keep, expected):
     env = {
         k: v
         for k, v in os.environ.items()
-        if k not in ("XLA_FLAGS", "GEMSJAX_CPU_MULTI_THREAD_EIGEN")
+        if k
+        not in ("XLA_FLAGS", "GEMSJAX_CPU_MULTI_THREAD_EIGEN", "GEMSJAX_CPU_CONCURRENT_SCHEDULER")
     }
     if xla_flags is not None:
         env["XLA_FLAGS"] = xla_flags
-    if keep is not None:
-        env["GEMSJAX_CPU_MULTI_THREAD_EIGEN"] = keep
+    env.update(keep)
     env["JAX_PLATFORMS"] = "cpu"
     out = subprocess.run(
         [sys.executable, "-c", EIGEN_PROBE], env=env, capture_output=True, text=True, check=True
@@ -78,3 +97,35 @@ def test_importing_gemsjax_changes_nothing_about_jax():
         [sys.executable, "-c", probe], env=env, capture_output=True, text=True, check=True
     )
     assert out.stdout.strip().splitlines()[-1] == "None True"
+
+
+WEDGE_PROBE = (
+    "import gemsjax.cli as c; c.configure_runtime(); import jax; "
+    "from gemsjax import trainer; from gemsjax.config import TrainConfig, resolve; "
+    "cfg = resolve(TrainConfig(env='pong', algo='gems', steps=200000, num_seeds=10)); "
+    "s = trainer.init_states(trainer.make_learner(cfg), range(10)); "
+    "jax.block_until_ready(s); print('made')"
+)
+
+
+@pytest.mark.slow
+def test_the_states_that_wedged_the_cpu_client_are_made():
+    """Ten seeds' GEMS Pong states: with XLA's concurrency-optimized scheduler on,
+    their program wedged for good in 6 of 10 fresh processes on a 2-core CPU
+    (docs/architecture.md). Three processes in a row must each finish well
+    inside the bound (about 10 s each there)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS",)}
+    env["JAX_PLATFORMS"] = "cpu"
+    for _ in range(3):
+        try:
+            out = subprocess.run(
+                [sys.executable, "-c", WEDGE_PROBE],
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=120,
+            )
+        except subprocess.TimeoutExpired:
+            pytest.fail("making the states wedged the CPU client (no result in 120 s)")
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert out.stdout.strip().splitlines()[-1] == "made"
