@@ -4,6 +4,7 @@ is in :func:`gemsjax.trainer.make_chunk`."""
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import dataclasses
 import faulthandler
@@ -503,68 +504,88 @@ def _loop(plan: Plan, log, watchdog: Watchdog, where: _Where, writer: bool) -> P
             f"{cfg.steps_per_epoch:,} env steps ({epoch_layout(cfg)}) -> {run_dir}"
         )
 
-    def compile_chunk(n, states):
-        return trainer.make_chunk(learner, n).lower(states).compile()
+    # Shapes only: a chunk compiled on another thread must not hold the arrays
+    # that the running chunk donates.
+    shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), states)
+
+    def compile_chunk(n):
+        t0 = time.perf_counter()
+        return trainer.make_chunk(learner, n).lower(shapes).compile(), time.perf_counter() - t0
 
     def run_chunk(n, states):
         states, metrics = compiled[n](states)
         return states, parallel.to_host(metrics)  # blocks until the chunk is done
 
-    train_time, train_steps, chunk_i = 0.0, 0, 0
-    while done_epochs < total_epochs:
-        n = min(cfg.epochs_per_chunk, total_epochs - done_epochs)
-        if n not in compiled:
-            if not compiled and not cfg.quiet:
-                log(compile_notice(cfg))
+    # The last, shorter chunk (the budget not a multiple of --epochs-per-chunk)
+    # compiles on a thread of its own while the others train, off the critical path.
+    background = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="gemsjax-compile")
+    pending: dict[int, concurrent.futures.Future] = {}
+    tail = (total_epochs - done_epochs) % cfg.epochs_per_chunk
+    try:
+        train_time, train_steps, chunk_i = 0.0, 0, 0
+        while done_epochs < total_epochs:
+            n = min(cfg.epochs_per_chunk, total_epochs - done_epochs)
+            if n not in compiled:
+                if not compiled and not cfg.quiet:
+                    log(compile_notice(cfg))
+                what = f"compiling a chunk of {n} epoch(s)"
+                if n in pending:
+                    compiled[n], took = watchdog.call(what, pending.pop(n).result)
+                    how = "on another thread, "
+                else:
+                    compiled[n], took = watchdog.call(what, compile_chunk, n)
+                    how = ""
+                if not cfg.quiet:
+                    log(f"compiled a chunk of {n} epoch(s) {how}in {took:.1f}s")
+                if tail and tail not in compiled and tail not in pending:
+                    pending[tail] = background.submit(compile_chunk, tail)
             t0 = time.perf_counter()
-            compiled[n] = watchdog.call(
-                f"compiling a chunk of {n} epoch(s)", compile_chunk, n, states
-            )
-            if not cfg.quiet:
-                log(f"compiled a chunk of {n} epoch(s) in {time.perf_counter() - t0:.1f}s")
-        t0 = time.perf_counter()
-        what = f"the chunk of epochs {done_epochs + 1}-{done_epochs + n}"
-        states, metrics = watchdog.call(what, run_chunk, n, states)
-        dt = time.perf_counter() - t0
-        chunk_steps = n * cfg.steps_per_epoch * cfg.num_seeds
-        train_time += dt
-        train_steps += chunk_steps
-        bad = [k for k, v in metrics.flat().items() if not np.all(np.isfinite(v))]
-        if bad:
-            raise TrainingDiverged(
-                f"non-finite {', '.join(bad)} after epoch {done_epochs + n}; stopped. "
-                f"The last good checkpoint (epoch {done_epochs}) is kept in {run_dir}"
-            )
-        rate = chunk_steps / dt
-        steps_before = done_epochs * cfg.steps_per_epoch
-        done_epochs += n
-        host_states = _for_saving(states)
-        if not writer:
-            continue
-        with _saving(f"epoch {done_epochs}", where):
-            if cfg.snapshot_every:
-                # The last interim mark this chunk crossed (paper 4.3's evaluation points).
-                steps_after = done_epochs * cfg.steps_per_epoch
-                mark = steps_after // cfg.snapshot_every * cfg.snapshot_every
-                if mark > steps_before // cfg.snapshot_every * cfg.snapshot_every:
-                    actor = host_states.params["actor"]
-                    ckpt.save_snapshot(run_dir, cfg, mark, steps_after, actor)
-            rows = _rows(metrics, done_epochs - n + 1, seeds, rate)
-            head = ckpt.commit_chunk(run_dir, cfg, host_states, rows, head)
-        where.epoch = done_epochs
-        logs.chunk_done(done_epochs - n + 1, done_epochs)
-        chunk_i += 1
-        if not cfg.quiet and (chunk_i % cfg.log_every_chunks == 0 or done_epochs == total_epochs):
-            last = {k: float(np.mean(v[:, -1])) for k, v in metrics.flat().items()}
-            eta = (total_epochs - done_epochs) * cfg.steps_per_epoch * cfg.num_seeds / rate
-            log(
-                f"epoch {done_epochs}/{total_epochs} | {int(last['env_steps']):,} steps/seed | "
-                f"{rate:,.0f} steps/s | W:T:L {last['win_rate']:.2f}:{last['tie_rate']:.2f}:"
-                f"{last['loss_rate']:.2f} | regret {last['mean_regret']:.3g} | "
-                f"library {int(last['library_size'])} | genopt {last['genopt_share']:.2f} | "
-                f"ETA {_fmt_time(eta)}"
-            )
-            sys.stdout.flush()
+            what = f"the chunk of epochs {done_epochs + 1}-{done_epochs + n}"
+            states, metrics = watchdog.call(what, run_chunk, n, states)
+            dt = time.perf_counter() - t0
+            chunk_steps = n * cfg.steps_per_epoch * cfg.num_seeds
+            train_time += dt
+            train_steps += chunk_steps
+            bad = [k for k, v in metrics.flat().items() if not np.all(np.isfinite(v))]
+            if bad:
+                raise TrainingDiverged(
+                    f"non-finite {', '.join(bad)} after epoch {done_epochs + n}; stopped. "
+                    f"The last good checkpoint (epoch {done_epochs}) is kept in {run_dir}"
+                )
+            rate = chunk_steps / dt
+            steps_before = done_epochs * cfg.steps_per_epoch
+            done_epochs += n
+            host_states = _for_saving(states)
+            if not writer:
+                continue
+            with _saving(f"epoch {done_epochs}", where):
+                if cfg.snapshot_every:
+                    # The last interim mark this chunk crossed (paper 4.3's evaluation points).
+                    steps_after = done_epochs * cfg.steps_per_epoch
+                    mark = steps_after // cfg.snapshot_every * cfg.snapshot_every
+                    if mark > steps_before // cfg.snapshot_every * cfg.snapshot_every:
+                        actor = host_states.params["actor"]
+                        ckpt.save_snapshot(run_dir, cfg, mark, steps_after, actor)
+                rows = _rows(metrics, done_epochs - n + 1, seeds, rate)
+                head = ckpt.commit_chunk(run_dir, cfg, host_states, rows, head)
+            where.epoch = done_epochs
+            logs.chunk_done(done_epochs - n + 1, done_epochs)
+            chunk_i += 1
+            if not cfg.quiet and (
+                chunk_i % cfg.log_every_chunks == 0 or done_epochs == total_epochs
+            ):
+                last = {k: float(np.mean(v[:, -1])) for k, v in metrics.flat().items()}
+                eta = (total_epochs - done_epochs) * cfg.steps_per_epoch * cfg.num_seeds / rate
+                log(
+                    f"epoch {done_epochs}/{total_epochs} | {int(last['env_steps']):,} steps/seed | "
+                    f"{rate:,.0f} steps/s | W:T:L {last['win_rate']:.2f}:{last['tie_rate']:.2f}:"
+                    f"{last['loss_rate']:.2f} | regret {last['mean_regret']:.3g} | "
+                    f"library {int(last['library_size'])} | genopt {last['genopt_share']:.2f} | "
+                    f"ETA {_fmt_time(eta)}"
+                )
+                sys.stdout.flush()
+    finally:
+        background.shutdown(wait=False, cancel_futures=True)
     files = [ckpt.CONFIG, ckpt.METRICS, ckpt.CHECKPOINT, f"{ckpt.LIBRARY}/", ckpt.AGENT]
     if writer:
         with _saving(ckpt.AGENT, where):
