@@ -107,13 +107,15 @@ def test_a_small_ring_warns_and_keeps_only_live_entries(quick, tmp_path, capsys)
 
 def test_an_extended_run_grows_its_library(quick, reference, tmp_path):
     """Trained to half the budget (a library of 3), then extended with --resume
-    --steps: the library grows to 5 and the run is the one trained at once."""
+    --steps: the library grows to 5 and the run is the one trained at once, to
+    rounding: its first half ran a program with other library shapes, and XLA
+    may order a sum differently there (last-bit differences in the metrics)."""
     out = tmp_path / "run"
     run.train(dataclasses.replace(CFG, out=str(out), steps=CFG.steps // 2))
     assert ckpt.load_config(out).library_capacity == 3
     run.train(dataclasses.replace(CFG, resume=str(out), steps=CFG.steps), given={"steps"})
     assert ckpt.load_config(out).library_capacity == EPOCHS + 1
-    assert_same_run(reference, out)
+    assert_same_run(reference, out, rtol=1e-5)
 
 
 def test_an_explicit_capacity_does_not_grow(quick, tmp_path):

@@ -64,20 +64,37 @@ def _library_files(run_dir):
     return sorted(p.name for p in folder.iterdir()) if folder.is_dir() else []
 
 
-def assert_same_run(a, b):
+def assert_same_run(a, b, rtol: float = 0.0):
+    """``b`` is the run ``a``: bit for bit, or with ``rtol`` > 0 to rounding (runs
+    made by programs of other shapes, whose sums XLA may order otherwise)."""
     a, b = Path(a), Path(b)
-    assert _rows(a) == _rows(b)
+    if rtol:
+        rows_a, rows_b = _rows(a), _rows(b)
+        assert [sorted(r) for r in rows_a] == [sorted(r) for r in rows_b]
+        for ra, rb in zip(rows_a, rows_b, strict=True):
+            np.testing.assert_allclose(
+                [ra[k] for k in sorted(ra)], [rb[k] for k in sorted(ra)], rtol=rtol, atol=1e-6
+            )
+    else:
+        assert _rows(a) == _rows(b)
     for name in (ckpt.CHECKPOINT, ckpt.AGENT):
         for x, y in zip(_leaves(a, name), _leaves(b, name), strict=True):
-            np.testing.assert_array_equal(x, y)
-    # The library's files: the same entries (their names carry a hash of their
-    # contents), and none but those the checkpoint uses.
-    assert _library_files(a) == _library_files(b)
+            if rtol and np.issubdtype(np.asarray(x).dtype, np.floating):
+                np.testing.assert_allclose(x, y, rtol=rtol, atol=1e-6)
+            else:
+                np.testing.assert_array_equal(x, y)
+    # The library's files: none but those the checkpoint uses; bit for bit, the
+    # same entries (their names carry a hash of their contents).
     used = [f[0] for f in ckpt.checkpoint_head(b, ckpt.load_config(b))["library"]["files"]]
     assert sorted(used) == _library_files(b)
-    for name in used:
-        body_a, body_b = (ckpt._read(r / ckpt.LIBRARY / name, "library", None)[1] for r in (a, b))
-        assert body_a == body_b
+    assert len(_library_files(a)) == len(_library_files(b))
+    if not rtol:
+        assert _library_files(a) == _library_files(b)
+        for name in used:
+            body_a, body_b = (
+                ckpt._read(r / ckpt.LIBRARY / name, "library", None)[1] for r in (a, b)
+            )
+            assert body_a == body_b
     leftovers = [p.name for p in Path(b).iterdir() if p.name.startswith(".") or p.name == ckpt.LOCK]
     assert not leftovers
 
