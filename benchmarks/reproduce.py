@@ -16,8 +16,10 @@ beside ours into ``--out``.
 Resumable: a method whose run folder has its final agent is not trained again; one
 with a checkpoint continues from it; the round robin is replayed at the end. Each
 method trains in a process of its own (``gemsjax train``); one the watchdog stops
-(a stalled call, exit code 75) is resumed once. The last line printed is one flat
-JSON object.
+(a stalled call, exit code 75) is resumed once. Progress lines carry the seconds
+since the start; the last line printed is one flat JSON object, with each
+stage's wall seconds in this call (every method's training process, the round
+robin, the interim round robins, the total).
 """
 
 from __future__ import annotations
