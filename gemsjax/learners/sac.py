@@ -248,18 +248,31 @@ class SAC(Learner):
         active = env_steps + self.env_steps_per_rollout >= cfg.update_after
 
         def one(carry, k):
-            params, opt_state = carry
+            params, opt_state, total = carry
             k_s, k_u = jax.random.split(k)
             batch = replay.sample(memory, k_s, cfg.batch_size)
-            new_p, new_o, stats = self.update_step(params, opt_state, batch, k_u)
-            keep_old = lambda new, old: jnp.where(active, new, old)  # noqa: E731
-            return (
-                jax.tree.map(keep_old, new_p, params),
-                jax.tree.map(keep_old, new_o, opt_state),
-            ), stats
+            params, opt_state, stats = self.update_step(params, opt_state, batch, k_u)
+            # The statistics' sums ride in the carry: stacking them as the scan's
+            # output writes a slice per statistic and update (kernels on a GPU,
+            # where one update is a few dozen of them).
+            return (params, opt_state, jax.tree.map(jnp.add, total, stats)), None
 
-        (params, opt_state), stats = jax.lax.scan(
-            one, (state.params, state.opt_state), jax.random.split(k_upd, self.updates)
+        zeros = jax.tree.map(
+            lambda x: jnp.zeros(x.shape, x.dtype),
+            jax.eval_shape(
+                lambda: self.update_step(
+                    state.params, state.opt_state, replay.sample(memory, k_upd, 1), k_upd
+                )[2]
+            ),
         )
-        stats = jax.tree.map(jnp.mean, stats)
+        (params, opt_state, total), _ = jax.lax.scan(
+            one, (state.params, state.opt_state, zeros), jax.random.split(k_upd, self.updates)
+        )
+        # Before update_after the updates are thrown away (``active`` is a traced
+        # per-seed flag, so the scan runs either way): one select after the scan
+        # rather than one per leaf and update.
+        keep_old = lambda new, old: jnp.where(active, new, old)  # noqa: E731
+        params = jax.tree.map(keep_old, params, state.params)
+        opt_state = jax.tree.map(keep_old, opt_state, state.opt_state)
+        stats = jax.tree.map(lambda x: x / max(self.updates, 1), total)
         return LearnerState(params, opt_state, memory), adv, stats
