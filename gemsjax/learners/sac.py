@@ -257,14 +257,12 @@ class SAC(Learner):
             # where one update is a few dozen of them).
             return (params, opt_state, jax.tree.map(jnp.add, total, stats)), None
 
-        zeros = jax.tree.map(
-            lambda x: jnp.zeros(x.shape, x.dtype),
-            jax.eval_shape(
-                lambda: self.update_step(
-                    state.params, state.opt_state, replay.sample(memory, k_upd, 1), k_upd
-                )[2]
-            ),
+        shapes = jax.eval_shape(  # traced only: the statistics' structure
+            lambda: self.update_step(
+                state.params, state.opt_state, replay.sample(memory, k_upd, cfg.batch_size), k_upd
+            )[2]
         )
+        zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
         (params, opt_state, total), _ = jax.lax.scan(
             one, (state.params, state.opt_state, zeros), jax.random.split(k_upd, self.updates)
         )
