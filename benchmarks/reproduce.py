@@ -15,10 +15,11 @@ beside ours into ``--out``.
 
 Resumable: a method whose run folder has its final agent is not trained again; one
 with a checkpoint continues from it; the round robin is replayed at the end. Each
-method trains in a process of its own (``gemsjax train``); one the watchdog stops
-(a stalled call, exit code 75) is resumed once. Progress lines carry the seconds
-since the start; the last line printed is one flat JSON object, with each
-stage's wall seconds in this call (every method's training process, the round
+method trains in a process of its own (``gemsjax train``), ``--jobs`` of them at
+once (their lines prefixed by the method); one the watchdog stops (a stalled
+call, exit code 75) is resumed once. Progress lines carry the seconds since the
+start; the last line printed is one flat JSON object, with each stage's wall
+seconds in this call (every method's training process, all training, the round
 robin, the interim round robins, the total).
 """
 
@@ -26,9 +27,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -142,10 +145,28 @@ def train_argv(args, algo: str, run_dir: Path) -> list[str]:
     return argv + (["--quiet"] if args.quiet else [])
 
 
-def launch(argv: list[str]) -> int:
+def launch(argv: list[str], label: str | None = None, env: dict | None = None) -> int:
     """Run ``gemsjax train ARGV`` in a process of its own (the watchdog ends a
-    stalled one, not this script); its exit code."""
-    return subprocess.run([sys.executable, "-m", "gemsjax.cli", "train", *argv]).returncode
+    stalled one, not this script); its exit code. With ``label`` each line it
+    prints is prefixed by it (several processes share the terminal)."""
+    cmd = [sys.executable, "-m", "gemsjax.cli", "train", *argv]
+    if label is None:
+        return subprocess.run(cmd, env=env).returncode
+    with subprocess.Popen(
+        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
+    ) as proc:
+        for line in proc.stdout:
+            print(f"{label}: {line}", end="", flush=True)
+    return proc.returncode
+
+
+def child_env(jobs: int) -> dict | None:
+    """The training processes' environment: with several at once, each takes its
+    share of the accelerator's memory instead of JAX's default 75% (which would
+    leave the second none); a fraction the user set is kept."""
+    if jobs <= 1 or "XLA_PYTHON_CLIENT_MEM_FRACTION" in os.environ:
+        return None
+    return {**os.environ, "XLA_PYTHON_CLIENT_MEM_FRACTION": f"{0.9 / jobs:.3f}"}
 
 
 def train_method(args, algo: str, run_dir: Path, log) -> float:
@@ -156,8 +177,9 @@ def train_method(args, algo: str, run_dir: Path, log) -> float:
     if (run_dir / AGENT).is_file():
         log(f"{algo}: done already ({run_dir})")
         return training_seconds(run_dir)
+    label = algo if args.jobs > 1 else None
     for attempt in (1, 2):
-        code = launch(train_argv(args, algo, run_dir))
+        code = launch(train_argv(args, algo, run_dir), label, child_env(args.jobs))
         if code == 0:
             return training_seconds(run_dir)
         if code == WATCHDOG_EXIT and attempt == 1:
@@ -258,11 +280,21 @@ def main(argv=None):
         help="more gemsjax train flags for every method, one string, e.g. "
         "'--epoch-steps 0 --genopt-prob 0.5'",
     )
+    ap.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="methods trained at once, each in its own process (on a GPU one method's "
+        "compiling and checkpoint writes then overlap another's training; each process "
+        "takes 0.9/jobs of the accelerator's memory)",
+    )
     ap.add_argument("--out", default=None, help="default: runs/reproduce-<env>")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     args.argv = argv
     args.steps = args.steps or PAPER_BUDGET.get(args.env, 7_000_000)
+    if args.jobs < 1:
+        ap.error(f"--jobs must be >= 1, got {args.jobs}")
     out = Path(args.out or f"runs/reproduce-{args.env}")
     out.mkdir(parents=True, exist_ok=True)
     methods = list(args.methods) + (list(ABLATIONS) if args.ablations else [])
@@ -276,10 +308,17 @@ def main(argv=None):
     # call's part): where a reproduction's time goes besides training.
     wall = {}
     seconds = {}
-    for algo in methods:
+    def train_one(algo):
         t0 = time.perf_counter()
         seconds[algo] = train_method(args, algo, out / algo, log)
         wall[f"{algo}_process"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        for done in [pool.submit(train_one, algo) for algo in methods]:
+            done.result()  # a failed method's SystemExit stops the command here
+    wall = {k: wall[k] for k in (f"{a}_process" for a in methods)}  # methods' order
+    wall["training"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     rr = tournament.round_robin(
         [(m, out / m) for m in methods], games=args.games, include_scripted=True, log=log

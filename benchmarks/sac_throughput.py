@@ -41,7 +41,9 @@ from gemsjax.config import SACConfig, TrainConfig, resolve
 from gemsjax.learners import SAC, replay
 
 
-def updates_only(env: str, sac_cfg: SACConfig, seeds: int, updates: int, repeats: int):
+def updates_only(
+    env: str, sac_cfg: SACConfig, seeds: int, updates: int, repeats: int, unroll: int = 1
+):
     """Sequential updates/s per seed of SAC alone on a filled buffer."""
     spec = envs_jax.make(env).spec
     sac = SAC(sac_cfg, spec.act_dim, env_steps_per_rollout=1)
@@ -70,7 +72,7 @@ def updates_only(env: str, sac_cfg: SACConfig, seeds: int, updates: int, repeats
             return (params, opt), None
 
         (params, _), _ = jax.lax.scan(
-            body, (state.params, state.opt_state), jax.random.split(key, updates)
+            body, (state.params, state.opt_state), jax.random.split(key, updates), unroll=unroll
         )
         return params
 
@@ -119,6 +121,9 @@ def main(argv=None):
     ap.add_argument("--replay", type=int, default=1_000_000, help="paper Table 8: 1e6")
     ap.add_argument("--updates", type=int, default=5000, help="updates-only scan length")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument(
+        "--scan-unroll", type=int, default=1, help="gradient steps per loop trip (both rows)"
+    )
     ap.add_argument("--skip-gems", action="store_true", help="the updates-only row alone")
     args = ap.parse_args(argv)
     sac_cfg = SACConfig(
@@ -131,7 +136,7 @@ def main(argv=None):
     dev = f"{jax.devices()[0].device_kind} x{jax.device_count()}"
     print(
         f"device: {dev}; {args.env}, SAC 2x{args.hidden}, batch {args.batch}, "
-        f"replay {args.replay:,}"
+        f"replay {args.replay:,}, {args.scan_unroll} update(s) a loop trip"
     )
     print(
         f"{'what':<34}{'seeds':>6}{'updates/s/seed':>16}{'env steps/s/seed':>18}"
@@ -139,8 +144,12 @@ def main(argv=None):
     )
     out = {}
     tag = f"{args.env}_sac_2x{args.hidden}_b{args.batch}"
+    if args.scan_unroll > 1:
+        tag += f"_u{args.scan_unroll}"
     for s in args.seeds:
-        floor, comp = updates_only(args.env, sac_cfg, s, args.updates, args.repeats)
+        floor, comp = updates_only(
+            args.env, sac_cfg, s, args.updates, args.repeats, args.scan_unroll
+        )
         out[f"sac_updates_only_{tag}_s{s}_updates_per_s_per_seed"] = round(floor)
         print(
             f"{'SAC updates only':<34}{s:>6}{floor:>16,.0f}{'-':>18}{1.0:>10.2f}{comp:>11.1f}",
@@ -159,6 +168,7 @@ def main(argv=None):
                 rollout_len=args.rollout_len,
                 epoch_steps=0,  # the epoch of the docstring: every scenario's whole episode
                 library_capacity=64,
+                scan_unroll=args.scan_unroll,
                 quiet=True,
             )
         )

@@ -157,10 +157,11 @@ class TrainConfig:
     epochs_per_chunk: int = 5
     """Epochs per compiled call (between progress lines and checkpoints)."""
     scan_unroll: int = 1
-    """Iterations unrolled per loop trip in the rollout's env-step scan and PPO's
-    minibatch scan (lax.scan's unroll): on a GPU a small run is bound by loop trips
-    (one seed of Pong: 35,100 env steps and 22,464 Adam steps in sequence), so
-    unrolling cuts that at the price of a longer compile; the same computation."""
+    """Iterations unrolled per loop trip in the rollout's env-step scan, PPO's
+    minibatch scan and SAC's gradient-step scan (lax.scan's unroll): on a GPU a
+    small run is bound by loop trips (one seed of Pong: 35,100 env steps and 22,464
+    Adam steps in sequence), so unrolling cuts that at the price of a longer
+    compile; the same computation."""
     snapshot_every: int | None = None
     """Save every seed's ego actor into snapshots/ each time this many env steps
     per seed have passed (at the end of the chunk that crosses the mark), for the

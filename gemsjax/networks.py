@@ -82,7 +82,10 @@ class SquashedActor(nn.Module):
 
 class DoubleQ(nn.Module):
     """SAC's twin Q networks (Fujimoto et al. 2018's clipped double Q): two MLPs
-    over ``[obs, action]``, returning both estimates ``[2, ...]``."""
+    over ``[obs, action]``, returning both estimates ``[2, ...]``. The two are one
+    module vmapped over a leading parameter axis, so each layer of both is one
+    batched matrix product (half the kernels of two separate MLPs, which matters
+    where an update is latency-bound, as SAC's are on a GPU)."""
 
     hidden: Sequence[int] = (256, 256)
     activation: str = "relu"
@@ -90,9 +93,15 @@ class DoubleQ(nn.Module):
     @nn.compact
     def __call__(self, obs, action):
         x = jnp.concatenate([obs, action], axis=-1)
-        q1 = MLP(self.hidden, 1, self.activation, 1.0)(x)[..., 0]
-        q2 = MLP(self.hidden, 1, self.activation, 1.0)(x)[..., 0]
-        return jnp.stack([q1, q2])
+        twins = nn.vmap(
+            MLP,
+            variable_axes={"params": 0},
+            split_rngs={"params": True},
+            in_axes=None,
+            out_axes=0,
+            axis_size=2,
+        )
+        return twins(self.hidden, 1, self.activation, 1.0)(x)[..., 0]
 
 
 class Critic(nn.Module):

@@ -45,8 +45,12 @@ def _actor_np(p, obs):
 
 
 def _q_np(p, obs, act):
+    """Both Q networks: one MLP's parameters stacked on a leading axis of 2."""
     x = np.concatenate([obs, act], -1)
-    return np.stack([_mlp_np({"params": p["params"][f"MLP_{i}"]}, x)[:, 0] for i in (0, 1)])
+    (twins,) = p["params"].values()
+    member = lambda i: jax.tree.map(lambda w: np.asarray(w)[i], twins)  # noqa: E731
+    assert all(np.shape(w)[0] == 2 for w in jax.tree.leaves(twins))
+    return np.stack([_mlp_np({"params": member(i)}, x)[:, 0] for i in (0, 1)])
 
 
 def _fixed_batch(n=16, seed=0):
@@ -293,3 +297,15 @@ def test_sac_gems_learns_pong(tmp_path):
     }
     assert wtl["random"][0] > wtl["random"][2] + 0.3, wtl
     assert wtl["still"][0] >= wtl["still"][2], wtl
+
+
+def test_twin_q_networks_start_apart():
+    # The twins share one vmapped module; each must still get its own initial
+    # weights, or the clipped double Q would be the minimum of two equal numbers.
+    sac = SAC(CFG, ACT, env_steps_per_rollout=4)
+    q = sac.init(jax.random.PRNGKey(5), OBS).params["q"]
+    kernels = [np.asarray(w) for w in jax.tree.leaves(q) if np.ndim(w) == 3]
+    assert kernels and all(not np.allclose(k[0], k[1]) for k in kernels)
+    batch = _fixed_batch()
+    out = np.asarray(sac.q_net.apply(q, batch["obs"], batch["action"]))
+    assert out.shape == (2, 16) and not np.allclose(out[0], out[1])

@@ -447,6 +447,7 @@ def test_reproduce_retries_a_method_the_watchdog_stopped(tmp_path, monkeypatch):
     args = reproduce.argparse.Namespace(
         env="pong", steps=1200, seed=0, seeds=1, envs_per_scenario=1, epochs_per_chunk=8,
         scenarios=None, library_capacity=None, hidden=8, quiet=True, learner="ppo", train_args="",
+        jobs=1,
     )  # fmt: skip
     calls = []
 
@@ -455,11 +456,24 @@ def test_reproduce_retries_a_method_the_watchdog_stopped(tmp_path, monkeypatch):
         (tmp_path / ckpt.CONFIG).write_text("{}")
         return codes[len(calls) - 1]
 
-    monkeypatch.setattr(reproduce, "launch", lambda argv: launch(argv, [run.WATCHDOG_EXIT, 0]))
+    monkeypatch.setattr(
+        reproduce, "launch", lambda argv, *_: launch(argv, [run.WATCHDOG_EXIT, 0])
+    )
     assert reproduce.train_method(args, "fsp", tmp_path, print) == 0.0
     assert calls[0][:2] == ["--env", "pong"] and calls[1][:2] == ["--resume", str(tmp_path)]
     calls.clear()
-    monkeypatch.setattr(reproduce, "launch", lambda argv: launch(argv, [75, 75]))
+    monkeypatch.setattr(reproduce, "launch", lambda argv, *_: launch(argv, [75, 75]))
     with pytest.raises(SystemExit, match="exit code 75"):
         reproduce.train_method(args, "fsp", tmp_path, print)
     assert len(calls) == 2
+
+
+def test_reproduce_shares_the_accelerator_between_jobs(monkeypatch):
+    spec = importlib.util.spec_from_file_location("reproduce", ROOT / "benchmarks/reproduce.py")
+    reproduce = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(reproduce)
+    monkeypatch.delenv("XLA_PYTHON_CLIENT_MEM_FRACTION", raising=False)
+    assert reproduce.child_env(1) is None  # one process: JAX's own default
+    assert reproduce.child_env(3)["XLA_PYTHON_CLIENT_MEM_FRACTION"] == "0.300"
+    monkeypatch.setenv("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.2")
+    assert reproduce.child_env(3) is None  # the user's fraction is kept (inherited)

@@ -21,7 +21,7 @@ def build(name: str, config, act_dim: int, env_steps_per_rollout: int, unroll: i
     if name == "ppo":
         return PPO(config, act_dim, unroll)
     if name == "sac":
-        return SAC(config, act_dim, env_steps_per_rollout)
+        return SAC(config, act_dim, env_steps_per_rollout, unroll)
     raise ValueError(f"unknown learner {name!r}; known: {', '.join(LEARNERS)}")
 
 

@@ -131,8 +131,9 @@ class SAC(Learner):
     stat_names = ("q_loss", "policy_loss", "alpha", "entropy", "q_mean")
     needs_next_obs = True
 
-    def __init__(self, cfg: SACConfig, act_dim: int, env_steps_per_rollout: int):
+    def __init__(self, cfg: SACConfig, act_dim: int, env_steps_per_rollout: int, unroll: int = 1):
         self.cfg = cfg
+        self.unroll = unroll  # gradient steps per loop trip (TrainConfig.scan_unroll)
         self.act_dim = act_dim
         self.updates = num_updates(cfg, env_steps_per_rollout)
         self.env_steps_per_rollout = env_steps_per_rollout
@@ -264,7 +265,10 @@ class SAC(Learner):
         )
         zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
         (params, opt_state, total), _ = jax.lax.scan(
-            one, (state.params, state.opt_state, zeros), jax.random.split(k_upd, self.updates)
+            one,
+            (state.params, state.opt_state, zeros),
+            jax.random.split(k_upd, self.updates),
+            unroll=self.unroll,
         )
         # Before update_after the updates are thrown away (``active`` is a traced
         # per-seed flag, so the scan runs either way): one select after the scan
