@@ -4,10 +4,14 @@
 #
 #   benchmarks/gpu_suite.sh acm        # ACM bridge worker scaling on every core
 #   benchmarks/gpu_suite.sh batches    # GEMS Volley/SimpleAdversary 1024x16, ant_sumo 300x8
-#   benchmarks/gpu_suite.sh pong1      # one seed of GEMS Pong at 7e6, the paper's network
-#   benchmarks/gpu_suite.sh pong1u     # the same with --scan-unroll 4
-#   benchmarks/gpu_suite.sh pong1g     # the same with while loops in CUDA graphs
-#   benchmarks/gpu_suite.sh acm batches pong1
+#   benchmarks/gpu_suite.sh pong1      # one seed of GEMS Pong at 7e6, the defaults (700 generations)
+#   benchmarks/gpu_suite.sh pong1w     # the same with whole-episode epochs (117 generations)
+#   benchmarks/gpu_suite.sh pong1u     # the defaults with --scan-unroll 4
+#   benchmarks/gpu_suite.sh pong1g     # the defaults with while loops in CUDA graphs
+#   benchmarks/gpu_suite.sh sac        # GEMS+SAC against SAC's updates alone and the anchor
+#   benchmarks/gpu_suite.sh pong6      # six methods x 10 seeds of Pong, 3 at a time (wall time)
+#   benchmarks/gpu_suite.sh pool20     # FSP, GC+FSP, GEMS x 10 seeds on a pool of 20 envs
+#   benchmarks/gpu_suite.sh pong1 sac pong6
 #
 # Run from the repository root with the package importable (pip install -e . or
 # PYTHONPATH=$PWD). Each part prints its table and JSON line as its script does.
@@ -34,13 +38,13 @@ part_batches() {
 }
 
 pong1() {
-  # The issue-9 reach: a full 7e6-step GEMS Pong run with the paper's network in
-  # under 10 s of training after compilation (the "done:" line gives it).
-  timeout "$limit" python train.py --env pong --steps 7000000 --library-capacity 128 \
-    --epochs-per-chunk 20 --snapshot-every 0 "$@"
+  # A full 7e6-step GEMS Pong run with the paper's network (the defaults); the
+  # "done:" line gives its seconds of training after compilation.
+  timeout "$limit" python train.py --env pong --steps 7000000 --snapshot-every 0 "$@"
 }
 
 part_pong1() { pong1 --out "$out/pong1"; }
+part_pong1w() { pong1 --epoch-steps 0 --epochs-per-chunk 20 --out "$out/pong1-whole"; }
 
 # The same run with the rollout and PPO scans unrolled 4 iterations a loop trip
 # (--scan-unroll: the same computation, fewer loop trips).
@@ -55,12 +59,35 @@ part_pong1g() {
     pong1 --out "$out/pong1-graphs"
 }
 
-[ "$#" -ge 1 ] || { sed -n 2,12p "$0"; exit 2; }
+# SAC at the paper's settings: sequential updates/s of GEMS+SAC on Pong, of our
+# update alone and of the minimal anchor, 1 and 10 seeds, on this card.
+part_sac() {
+  timeout "$limit" python benchmarks/sac_throughput.py --seeds 1 10 --updates 5000
+  for s in 1 10; do timeout "$limit" python benchmarks/anchors/bench_sac.py "$s" 5000 256; done
+}
+
+# The whole six-method reproduction at the defaults, compiling, checkpoints and
+# round robins included: its wall time is the last JSON line's total. Resumable
+# (a second call continues; the wall time then counts that call only).
+part_pong6() {
+  timeout "$limit" python benchmarks/reproduce.py --env pong --seeds 10 --interim-marks 5 \
+    --interim-games 50 --jobs "${JOBS:-3}" --out "$out/pong6"
+}
+
+# The schedule's pool of 20 envs (most episodes begin and end in the generation
+# that issued them) with 500-step rollouts (PPO's batch stays 1e4), 10 seeds.
+part_pool20() {
+  timeout "$limit" python benchmarks/reproduce.py --env pong --methods fsp gc_fsp gems \
+    --seeds 10 --interim-marks 5 --interim-games 50 --jobs "${JOBS:-1}" --out "$out/pool20" \
+    --train-args "--pool-envs 20 --rollout-len 500"
+}
+
+[ "$#" -ge 1 ] || { sed -n 2,16p "$0"; exit 2; }
 mkdir -p "$out"
 rc=0
 for part in "$@"; do
   if ! declare -F "part_$part" >/dev/null; then
-    echo "unknown part: $part (acm, batches, pong1, pong1u, pong1g)" >&2
+    echo "unknown part: $part (acm, batches, pong1, pong1w, pong1u, pong1g, sac, pong6, pool20)" >&2
     exit 2
   fi
   echo "== $part ($(date -u +%H:%M:%S), $cores cores)"
