@@ -5,13 +5,15 @@ same network, batch and card.
     python benchmarks/sac_throughput.py --seeds 1 10
     python benchmarks/sac_throughput.py --scenarios 8 --ratio 0.05 --updates 200   # a CPU
 
-Two measurements per seed count, each after compilation, best of ``--repeats``:
+Three measurements per seed count, each after compilation, best of ``--repeats``:
 
+- **anchor**: the update of ``benchmarks/anchors/bench_sac.py`` (a minimal SAC of
+  the same network and batch written without gemsjax: observations 12, actions
+  2) in the same scan, in this process (``--skip-anchor`` leaves it out);
 - **updates only**: :meth:`gemsjax.learners.SAC.update_step` (twin Q, targets,
   squashed actor, temperature) in one ``lax.scan`` of ``--updates`` steps,
   sampling ``--batch`` transitions from a filled device buffer of ``--replay``,
-  vmapped over seeds: the floor a SAC of this network and batch can reach
-  (benchmarks/anchors/bench_sac.py is the same loop written without gemsjax);
+  vmapped over seeds: the floor our SAC of this network and batch can reach;
 - **GEMS+SAC**: one compiled epoch of the trainer (``--scenarios`` envs of
   ``--env``, a rollout of ``--rollout-len`` steps then ``ratio x rollout_len x
   scenarios`` updates, ``ceil(max_steps / rollout_len)`` times, the curriculum step
@@ -20,16 +22,20 @@ Two measurements per seed count, each after compilation, best of ``--repeats``:
 
 "updates/s" is sequential gradient steps per second per seed; for GEMS+SAC it is
 the epoch's updates over its time, games, opponents and curriculum included, so
-its ratio to the updates-only figure says what the league costs on top. Prints a
-table, then one flat JSON object on the last line.
+its ratio to the updates-only figure ("of ours") says what the league costs on
+top, and its ratio to the anchor's ("of anchor") is the share the reach is stated
+in. Prints a table, then one flat JSON object on the last line.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
+import sys
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -90,6 +96,39 @@ def updates_only(
     return updates / best, compile_s
 
 
+def _load_anchor():
+    """benchmarks/anchors/bench_sac.py as a module (it is a script, not a package)."""
+    path = Path(__file__).resolve().parent / "anchors" / "bench_sac.py"
+    spec = importlib.util.spec_from_file_location("bench_sac", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its flax modules are dataclasses, which look it up
+    spec.loader.exec_module(module)
+    return module
+
+
+def anchor_updates(seeds: int, updates: int, batch: int, buffer_size: int, repeats: int):
+    """Sequential updates/s per seed of the minimal SAC anchor, timed as
+    :func:`updates_only` times ours (in this process, on this card)."""
+    anchor = _load_anchor()
+
+    def run(state, buffer, key):
+        def body(st, k):
+            return anchor.sac_update(st, buffer, k, batch), None
+
+        return jax.lax.scan(body, state, jax.random.split(key, updates))[0]
+
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    state, buffer = jax.jit(jax.vmap(lambda k: anchor.init(k, buffer_size)))(keys)
+    fn = jax.jit(jax.vmap(run)).lower(state, buffer, keys).compile()
+    jax.block_until_ready(fn(state, buffer, keys))
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(state, buffer, keys))
+        best = min(best, time.perf_counter() - t0)
+    return updates / best
+
+
 def gems_sac(cfg: TrainConfig, repeats: int):
     """``(updates/s per seed, trained env steps/s per seed, compile s)`` of one epoch."""
     learner = trainer.make_learner(cfg)
@@ -125,6 +164,9 @@ def main(argv=None):
         "--scan-unroll", type=int, default=1, help="gradient steps per loop trip (both rows)"
     )
     ap.add_argument("--skip-gems", action="store_true", help="the updates-only row alone")
+    ap.add_argument(
+        "--skip-anchor", action="store_true", help="leave out benchmarks/anchors/bench_sac.py's row"
+    )
     args = ap.parse_args(argv)
     sac_cfg = SACConfig(
         hidden=(args.hidden, args.hidden),
@@ -140,7 +182,7 @@ def main(argv=None):
     )
     print(
         f"{'what':<34}{'seeds':>6}{'updates/s/seed':>16}{'env steps/s/seed':>18}"
-        f"{'of floor':>10}{'compile s':>11}"
+        f"{'of ours':>10}{'of anchor':>11}{'compile s':>11}"
     )
     out = {}
     tag = f"{args.env}_sac_2x{args.hidden}_b{args.batch}"
@@ -151,8 +193,18 @@ def main(argv=None):
             args.env, sac_cfg, s, args.updates, args.repeats, args.scan_unroll
         )
         out[f"sac_updates_only_{tag}_s{s}_updates_per_s_per_seed"] = round(floor)
+        anchor = math.nan
+        if not args.skip_anchor:
+            anchor = anchor_updates(s, args.updates, args.batch, args.replay, args.repeats)
+            out[f"anchor_sac_2x256_b{args.batch}_s{s}_updates_per_s_per_seed"] = round(anchor)
+            print(
+                f"{'anchor SAC (bench_sac.py)':<34}{s:>6}{anchor:>16,.0f}{'-':>18}"
+                f"{anchor / floor:>10.2f}{1.0:>11.2f}{'-':>11}",
+                flush=True,
+            )
         print(
-            f"{'SAC updates only':<34}{s:>6}{floor:>16,.0f}{'-':>18}{1.0:>10.2f}{comp:>11.1f}",
+            f"{'SAC updates only (ours)':<34}{s:>6}{floor:>16,.0f}{'-':>18}{1.0:>10.2f}"
+            f"{floor / anchor:>11.2f}{comp:>11.1f}",
             flush=True,
         )
         if args.skip_gems:
@@ -175,12 +227,15 @@ def main(argv=None):
         ups, eps, comp = gems_sac(cfg, args.repeats)
         what = f"GEMS+SAC {args.scenarios} envs, ratio {args.ratio:g}"
         print(
-            f"{what:<34}{s:>6}{ups:>16,.0f}{eps:>18,.0f}{ups / floor:>10.2f}{comp:>11.1f}",
+            f"{what:<34}{s:>6}{ups:>16,.0f}{eps:>18,.0f}{ups / floor:>10.2f}"
+            f"{ups / anchor:>11.2f}{comp:>11.1f}",
             flush=True,
         )
         out[f"gems_{tag}_r{args.ratio:g}_s{s}_updates_per_s_per_seed"] = round(ups)
         out[f"gems_{tag}_r{args.ratio:g}_s{s}_trained_env_steps_per_s_per_seed"] = round(eps)
         out[f"gems_{tag}_r{args.ratio:g}_s{s}_share_of_updates_only"] = round(ups / floor, 3)
+        if not args.skip_anchor:
+            out[f"gems_{tag}_r{args.ratio:g}_s{s}_share_of_anchor"] = round(ups / anchor, 3)
     print(json.dumps(out))
 
 
