@@ -84,14 +84,21 @@ def updates_only(
 
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     state, buf = jax.jit(jax.vmap(init))(keys)
+    return _updates_per_s(run, (state, buf, keys), updates, repeats)
+
+
+def _updates_per_s(run, args, updates: int, repeats: int):
+    """``(updates/s per seed, compile s)`` of ``vmap(run)(*args)``, a scan of
+    ``updates`` sequential updates per seed: the best of ``repeats`` calls after
+    the compile and a first call."""
     t0 = time.perf_counter()
-    fn = jax.jit(jax.vmap(run)).lower(state, buf, keys).compile()
+    fn = jax.jit(jax.vmap(run)).lower(*args).compile()
     compile_s = time.perf_counter() - t0
-    jax.block_until_ready(fn(state, buf, keys))
+    jax.block_until_ready(fn(*args))
     best = math.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
-        jax.block_until_ready(fn(state, buf, keys))
+        jax.block_until_ready(fn(*args))
         best = min(best, time.perf_counter() - t0)
     return updates / best, compile_s
 
@@ -119,14 +126,7 @@ def anchor_updates(seeds: int, updates: int, batch: int, buffer_size: int, repea
 
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     state, buffer = jax.jit(jax.vmap(lambda k: anchor.init(k, buffer_size)))(keys)
-    fn = jax.jit(jax.vmap(run)).lower(state, buffer, keys).compile()
-    jax.block_until_ready(fn(state, buffer, keys))
-    best = math.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(state, buffer, keys))
-        best = min(best, time.perf_counter() - t0)
-    return updates / best
+    return _updates_per_s(run, (state, buffer, keys), updates, repeats)[0]
 
 
 def gems_sac(cfg: TrainConfig, repeats: int):
