@@ -9,6 +9,9 @@ over training, from its metrics.csv.
 
 Each variant's round robin is its own: a win % compares methods within a row,
 not across rows; the margin against the scripted player compares across rows.
+``--methods fsp,gc_fsp,gems`` scores those methods only, each against the
+others of the list (the games between them are the same ones whatever else a
+variant trained).
 Prints a Markdown table, then one flat JSON object on its last line.
 """
 
@@ -62,6 +65,13 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("variants", nargs="+", help="LABEL=FOLDER of a reproduce.py run")
     ap.add_argument("--marks", type=int, default=5, help="points of GEMS's shares over training")
+    ap.add_argument(
+        "--methods",
+        default=None,
+        help="comma-separated: score only these methods, each against the others of "
+        "the list (default: every method of a variant), so that variants that trained "
+        "different sets compare on the same view",
+    )
     args = ap.parse_args(argv)
     flat, lines = {}, []
     for item in args.variants:
@@ -73,6 +83,12 @@ def main(argv=None):
             ap.error(f"{folder}: no agents.csv (not a finished reproduce.py folder)")
         rows = read_agent_rows(run / "agents.csv")
         methods = sorted({r["method"] for r in rows if r["seed"] != ""})
+        if args.methods:
+            wanted = [m.strip() for m in args.methods.split(",") if m.strip()]
+            missing = sorted(set(wanted) - set(methods))
+            if missing:
+                ap.error(f"{folder}: no agents of {', '.join(missing)}")
+            methods = [m for m in methods if m in wanted]
         wins = seed_scores(rows, methods)
         order = sorted(methods, key=lambda m: -wins[m].mean())
         cells = []

@@ -89,3 +89,14 @@ def test_compare_reproductions_reads_the_folders_reproduce_writes(tmp_path, caps
     assert out["v1_gems_scripted_margin_pct"] == -20.0
     assert out["v1_gems_final_genopt_share"] == 0.3 and out["v1_gems_final_scored_share"] == 0.2
     assert out["v1_gems_win_lo"] <= 65.0 <= out["v1_gems_win_hi"]
+    # --methods scores a subset, each method against the others of the list only
+    psro = ["psro,0,gems,0,100,0,0,0", "gems,0,psro,0,0,0,100,0", "gems,1,psro,0,0,0,100,0"]
+    (run / "agents.csv").write_text(head + "\n".join(rows + psro) + "\n")
+    mod.main([f"v1={run}", "--marks", "2"])
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["v1_gems_win_pct"] == pytest.approx((100 / 3 + 160 / 3) / 2, abs=0.01)  # psro in
+    mod.main([f"v1={run}", "--methods", "fsp,gems"])
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["v1_gems_win_pct"] == 65.0 and "v1_psro_win_pct" not in out
+    with pytest.raises(SystemExit):
+        mod.main([f"v1={run}", "--methods", "fsp,maestro"])
