@@ -11,6 +11,7 @@
 #   benchmarks/gpu_suite.sh sac        # GEMS+SAC against SAC's updates alone and the anchor
 #   benchmarks/gpu_suite.sh pong6      # six methods x 10 seeds of Pong, 3 at a time (wall time)
 #   benchmarks/gpu_suite.sh pool20     # FSP, GC+FSP, GEMS x 10 seeds on a pool of 20 envs
+#   benchmarks/gpu_suite.sh pool20m50  # GEMS with 50 scenarios against pool20's baselines
 #   benchmarks/gpu_suite.sh pong1 sac pong6
 #
 # Run from the repository root with the package importable (pip install -e . or
@@ -82,12 +83,26 @@ part_pool20() {
     --train-args "--pool-envs 20 --rollout-len 500"
 }
 
-[ "$#" -ge 1 ] || { sed -n 2,16p "$0"; exit 2; }
+# GEMS with a population of 50 (half its scenarios scored a generation, against
+# a sixth with 200, on the CPU) in the round robin of pool20's FSP and GC+FSP
+# agents (linked, not retrained): run after pool20.
+part_pool20m50() {
+  local base="$out/pool20" dir="$out/pool20-m50"
+  [ -f "$base/fsp/agent.msgpack" ] && [ -f "$base/gc_fsp/agent.msgpack" ] ||
+    { echo "pool20m50: run pool20 first (no finished $base/fsp, $base/gc_fsp)" >&2; return 1; }
+  mkdir -p "$dir"
+  for m in fsp gc_fsp; do ln -sfn "$(cd "$base/$m" && pwd)" "$dir/$m"; done
+  timeout "$limit" python benchmarks/reproduce.py --env pong --methods fsp gc_fsp gems \
+    --seeds 10 --scenarios 50 --interim-marks 5 --interim-games 50 --out "$dir" \
+    --train-args "--pool-envs 20 --rollout-len 500"
+}
+
+[ "$#" -ge 1 ] || { sed -n 2,19p "$0"; exit 2; }
 mkdir -p "$out"
 rc=0
 for part in "$@"; do
   if ! declare -F "part_$part" >/dev/null; then
-    echo "unknown part: $part (acm, batches, pong1, pong1w, pong1u, pong1g, sac, pong6, pool20)" >&2
+    echo "unknown part: $part (acm, batches, pong1, pong1w, pong1u, pong1g, sac, pong6, pool20, pool20m50)" >&2
     exit 2
   fi
   echo "== $part ($(date -u +%H:%M:%S), $cores cores)"
