@@ -13,6 +13,10 @@ not across rows; the margin against the scripted player compares across rows.
 ``--methods fsp,gc_fsp,gems`` scores those methods only, each against the
 others of the list (the games between them are the same ones whatever else a
 variant trained).
+``LABEL=FOLDER+FOLDER`` pools the agents of several folders into one variant (a
+method's further seeds trained with ``--seed``, against the same baselines linked
+into each): a game two folders both hold counts once, and the same seed's game
+recorded with different results is an error.
 Prints a Markdown table, then one flat JSON object on its last line.
 """
 
@@ -42,18 +46,38 @@ def scripted_margin(rows, method: str) -> float:
     return float(np.mean(v)) if v else float("nan")
 
 
-def gems_shares(run: Path, marks: int) -> list[tuple[float, float, float]]:
-    """``(env steps, GenOpt share, scored share)`` at ``marks`` points, means over seeds."""
-    path = run / "gems" / "metrics.csv"
-    if not path.is_file():
-        return []
+def pooled_rows(runs: list[Path]) -> list[dict]:
+    """The ``agents.csv`` rows of ``runs`` together, each game once."""
+    seen: dict[tuple, dict] = {}
+    for run in runs:
+        for r in read_agent_rows(run / "agents.csv"):
+            key = (r["method"], r["seed"], r["opponent"], r["opponent_seed"])
+            old = seen.setdefault(key, r)
+            if old is not r and old != r:
+                raise ValueError(
+                    f"{run}: {r['method']} seed {r['seed']} against {r['opponent']} "
+                    f"{r['opponent_seed']} differs from another folder's (the same seed "
+                    "trained twice? give the further seeds --seed)"
+                )
+    return list(seen.values())
+
+
+def gems_shares(runs: list[Path], marks: int) -> list[tuple[float, float, float]]:
+    """``(env steps, GenOpt share, scored share)`` at ``marks`` points, means over
+    the seeds of every run's GEMS."""
     by: dict[int, list[tuple[float, float]]] = {}
-    with open(path, newline="") as f:
-        for r in csv.DictReader(f):
-            scored = r.get("scored_share") or "1"  # whole-episode epochs score every scenario
-            by.setdefault(int(float(r["env_steps"])), []).append(
-                (float(r["genopt_share"]), float(scored))
-            )
+    for run in runs:
+        path = run / "gems" / "metrics.csv"
+        if not path.is_file():
+            continue
+        with open(path, newline="") as f:
+            for r in csv.DictReader(f):
+                scored = r.get("scored_share") or "1"  # whole-episode epochs score every scenario
+                by.setdefault(int(float(r["env_steps"])), []).append(
+                    (float(r["genopt_share"]), float(scored))
+                )
+    if not by:
+        return []
     steps = sorted(by)
     pick = sorted({steps[int(i)] for i in np.linspace(0, len(steps) - 1, marks).round()})
     return [
@@ -64,7 +88,9 @@ def gems_shares(run: Path, marks: int) -> list[tuple[float, float, float]]:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("variants", nargs="+", help="LABEL=FOLDER of a reproduce.py run")
+    ap.add_argument(
+        "variants", nargs="+", help="LABEL=FOLDER of a reproduce.py run (FOLDER+FOLDER pools)"
+    )
     ap.add_argument("--marks", type=int, default=5, help="points of GEMS's shares over training")
     ap.add_argument(
         "--methods",
@@ -79,10 +105,14 @@ def main(argv=None):
         label, sep, folder = item.rpartition("=")
         if not sep or not label:
             ap.error(f"{item!r}: give LABEL=FOLDER")
-        run = Path(folder)
-        if not (run / "agents.csv").is_file():
-            ap.error(f"{folder}: no agents.csv (not a finished reproduce.py folder)")
-        rows = read_agent_rows(run / "agents.csv")
+        runs = [Path(f) for f in folder.split("+")]
+        for run in runs:
+            if not (run / "agents.csv").is_file():
+                ap.error(f"{run}: no agents.csv (not a finished reproduce.py folder)")
+        try:
+            rows = pooled_rows(runs)
+        except ValueError as e:
+            ap.error(str(e))
         methods = sorted({r["method"] for r in rows if r["seed"] != ""})
         if args.methods:
             wanted = [m.strip() for m in args.methods.split(",") if m.strip()]
@@ -110,9 +140,10 @@ def main(argv=None):
             flat[f"{key}_margin_pct"] = round(float(margins[m].mean()), 2)
             flat[f"{key}_margin_lo"], flat[f"{key}_margin_hi"] = round(mlo, 2), round(mhi, 2)
             flat[f"{key}_scripted_margin_pct"] = round(margin, 2)
-        shares = gems_shares(run, args.marks)
+        shares = gems_shares(runs, args.marks)
         share = ", ".join(f"{s / 1e6:.1f}M {g:.2f}/{c:.2f}" for s, g, c in shares) or "–"
-        seeds = len(next(iter(wins.values())))
+        counts = [len(wins[m]) for m in methods]
+        seeds = counts[0] if len(set(counts)) == 1 else "/".join(map(str, counts))
         lines.append(f"| {label} | {seeds} | " + " | ".join(cells) + f" | {share} |")
         if shares:
             flat[f"{_slug(label)}_gems_final_genopt_share"] = round(shares[-1][1], 3)

@@ -59,6 +59,11 @@ def test_seed_scores_average_each_seed_over_the_other_methods():
     np.testing.assert_allclose(got["b"], [20.0, 50.0])
     margin = stats.seed_scores(rows, ["a", "b"], metric="margin")
     np.testing.assert_allclose(margin["a"], [20.0, -45.0])
+    # with a third method of one seed, each opponent method weighs a half,
+    # whatever its number of seeds
+    rows += [row("a", "0", "c", "0", 100, 0), row("a", "1", "c", "0", 0, 0)]
+    got = stats.seed_scores(rows, ["a", "b", "c"])
+    np.testing.assert_allclose(got["a"], [(50.0 + 100.0) / 2, (20.0 + 0.0) / 2])
 
 
 def test_compare_reproductions_reads_the_folders_reproduce_writes(tmp_path, capsys):
@@ -97,7 +102,8 @@ def test_compare_reproductions_reads_the_folders_reproduce_writes(tmp_path, caps
     (run / "agents.csv").write_text(head + "\n".join(rows + psro) + "\n")
     mod.main([f"v1={run}", "--marks", "2"])
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert out["v1_gems_win_pct"] == pytest.approx((100 / 3 + 160 / 3) / 2, abs=0.01)  # psro in
+    # psro in: each seed half against fsp (50, 80), half against psro (0)
+    assert out["v1_gems_win_pct"] == pytest.approx((25 + 40) / 2, abs=0.01)
     mod.main([f"v1={run}", "--methods", "fsp,gems"])
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["v1_gems_win_pct"] == 65.0 and "v1_psro_win_pct" not in out

@@ -34,20 +34,24 @@ def seed_scores(
     rows: Iterable[Mapping], methods: Iterable[str], metric: str = "win"
 ) -> dict[str, np.ndarray]:
     """Per method of ``methods``, one score per seed: the mean ``metric`` of that
-    seed's agent over its games against the other methods of ``methods`` (every
-    seed of each; a method's own seeds and reference players left out), the
-    seed-level value that the Table 1 column averages. ``metric`` is ``win``,
-    ``tie``, ``loss``, ``return`` or ``margin`` (win - loss)."""
+    seed's agent against each other method of ``methods`` (over that method's
+    seeds), averaged over those methods (a method's own seeds and reference
+    players left out), the seed-level value that the Table 1 column averages.
+    Each opponent method weighs the same, also where methods have different
+    numbers of seeds. ``metric`` is ``win``, ``tie``, ``loss``, ``return`` or
+    ``margin`` (win - loss)."""
     methods = list(methods)
-    per: dict[tuple[str, str], list[float]] = {}
+    per: dict[tuple[str, str], dict[str, list[float]]] = {}
     for r in rows:
         m, o = r["method"], r["opponent"]
         if m not in methods or o not in methods or m == o:
             continue
         v = float(r["win"]) - float(r["loss"]) if metric == "margin" else float(r[metric])
-        per.setdefault((m, str(r["seed"])), []).append(v)
+        per.setdefault((m, str(r["seed"])), {}).setdefault(o, []).append(v)
     out = {}
     for m in methods:
         seeds = sorted((s for (mm, s) in per if mm == m), key=lambda s: int(s) if s else -1)
-        out[m] = np.array([np.mean(per[(m, s)]) for s in seeds], np.float64)
+        out[m] = np.array(
+            [np.mean([np.mean(v) for v in per[(m, s)].values()]) for s in seeds], np.float64
+        )
     return out
