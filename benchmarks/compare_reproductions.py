@@ -1,7 +1,7 @@
 """Several ``reproduce.py`` folders side by side: one row per variant, each
 method's mean win % against the variant's other methods with a bootstrap 95%
 interval over seeds, its margin (win - loss %) against them with its interval,
-its margin against the scripted player, and
+its tie %, its margin against the scripted player, and
 GEMS's GenOpt share and scored share (the share of scenarios with an outcome)
 over training, from its metrics.csv.
 
@@ -122,6 +122,7 @@ def main(argv=None):
             methods = [m for m in methods if m in wanted]
         wins = seed_scores(rows, methods)
         margins = seed_scores(rows, methods, metric="margin")
+        ties = seed_scores(rows, methods, metric="tie")
         order = sorted(methods, key=lambda m: -wins[m].mean())
         cells = []
         for m in methods:
@@ -131,7 +132,8 @@ def main(argv=None):
             mlo, mhi = bootstrap_interval(margins[m])
             cells.append(
                 f"{m} {wins[m].mean():.1f} [{lo:.1f}, {hi:.1f}] (#{rank}; margin "
-                f"{margins[m].mean():+.1f} [{mlo:+.1f}, {mhi:+.1f}]; scripted {margin:+.0f})"
+                f"{margins[m].mean():+.1f} [{mlo:+.1f}, {mhi:+.1f}]; ties {ties[m].mean():.0f}; "
+                f"scripted {margin:+.0f})"
             )
             key = f"{_slug(label)}_{m}"
             flat[f"{key}_win_pct"] = round(float(wins[m].mean()), 2)
@@ -139,6 +141,7 @@ def main(argv=None):
             flat[f"{key}_rank"] = rank
             flat[f"{key}_margin_pct"] = round(float(margins[m].mean()), 2)
             flat[f"{key}_margin_lo"], flat[f"{key}_margin_hi"] = round(mlo, 2), round(mhi, 2)
+            flat[f"{key}_tie_pct"] = round(float(ties[m].mean()), 2)
             flat[f"{key}_scripted_margin_pct"] = round(margin, 2)
         shares = gems_shares(runs, args.marks)
         share = ", ".join(f"{s / 1e6:.1f}M {g:.2f}/{c:.2f}" for s, g, c in shares) or "–"
@@ -149,7 +152,8 @@ def main(argv=None):
             flat[f"{_slug(label)}_gems_final_genopt_share"] = round(shares[-1][1], 3)
             flat[f"{_slug(label)}_gems_final_scored_share"] = round(shares[-1][2], 3)
     n = lines[0].count("|") - 4  # the method columns of a row
-    head = "method: win % vs the others [95% interval] (rank; margin W-L [interval]; vs scripted)"
+    head = "method: win % vs the others [95% interval] (rank; margin W-L [interval]; ties; "
+    head += "vs scripted)"
     print("| variant | seeds | " + " | ".join([head] * n) + " | GEMS GenOpt share / scored share |")
     print("|---|---|" + "---|" * n + "---|")
     print("\n".join(lines))

@@ -95,6 +95,7 @@ def test_compare_reproductions_reads_the_folders_reproduce_writes(tmp_path, caps
     # margin against the others, per seed: gems (20 - 20) / 2 = 0 and +60; fsp -20 and -60
     assert out["v1_gems_margin_pct"] == 30.0 and out["v1_fsp_margin_pct"] == -40.0
     assert out["v1_gems_margin_lo"] <= 30.0 <= out["v1_gems_margin_hi"]
+    assert out["v1_gems_tie_pct"] == 0.0
     assert out["v1_gems_final_genopt_share"] == 0.3 and out["v1_gems_final_scored_share"] == 0.2
     assert out["v1_gems_win_lo"] <= 65.0 <= out["v1_gems_win_hi"]
     # --methods scores a subset, each method against the others of the list only
