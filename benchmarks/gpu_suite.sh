@@ -12,6 +12,7 @@
 #   benchmarks/gpu_suite.sh pong6      # six methods x 10 seeds of Pong, 3 at a time (wall time)
 #   benchmarks/gpu_suite.sh pool20     # FSP, GC+FSP, GEMS x 10 seeds on a pool of 20 envs
 #   benchmarks/gpu_suite.sh pool20m50  # GEMS with 50 scenarios against pool20's baselines
+#   benchmarks/gpu_suite.sh pool20ring # pool20 with a library ring of RING (default 16) checkpoints
 #   benchmarks/gpu_suite.sh pong1 sac pong6
 #
 # Run from the repository root with the package importable (pip install -e . or
@@ -97,12 +98,22 @@ part_pool20m50() {
     --train-args "--pool-envs 20 --rollout-len 500"
 }
 
-[ "$#" -ge 1 ] || { sed -n 2,19p "$0"; exit 2; }
+# pool20 with every method's library a ring of the RING newest checkpoints (16:
+# the window that put GEMS first on the CPU at 1e6 steps; 110 keeps its share of
+# a 7e6-step run's 701), in a folder of its own.
+part_pool20ring() {
+  local ring=${RING:-16}
+  timeout "$limit" python benchmarks/reproduce.py --env pong --methods fsp gc_fsp gems \
+    --seeds 10 --library-capacity "$ring" --interim-marks 5 --interim-games 50 \
+    --jobs "${JOBS:-1}" --out "$out/pool20-ring$ring" --train-args "--pool-envs 20 --rollout-len 500"
+}
+
+[ "$#" -ge 1 ] || { sed -n 2,20p "$0"; exit 2; }
 mkdir -p "$out"
 rc=0
 for part in "$@"; do
   if ! declare -F "part_$part" >/dev/null; then
-    echo "unknown part: $part (acm, batches, pong1, pong1w, pong1u, pong1g, sac, pong6, pool20, pool20m50)" >&2
+    echo "unknown part: $part (acm, batches, pong1, pong1w, pong1u, pong1g, sac, pong6, pool20, pool20m50, pool20ring)" >&2
     exit 2
   fi
   echo "== $part ($(date -u +%H:%M:%S), $cores cores)"
