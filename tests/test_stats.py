@@ -110,3 +110,23 @@ def test_compare_reproductions_reads_the_folders_reproduce_writes(tmp_path, caps
     assert out["v1_gems_win_pct"] == 65.0 and "v1_psro_win_pct" not in out
     with pytest.raises(SystemExit):
         mod.main([f"v1={run}", "--methods", "fsp,maestro"])
+    # A+B pools two folders: B's further GEMS seed against the same fsp agents
+    # (their game against each other recorded in both, counted once)
+    more = tmp_path / "more"
+    (more / "gems").mkdir(parents=True)
+    shared = ["fsp,0,fsp,1,50,0,50,0"]
+    (run / "agents.csv").write_text(head + "\n".join(rows + shared) + "\n")
+    extra = ["gems,2,fsp,0,20,0,80,0", "gems,2,fsp,1,20,0,80,0", "fsp,0,gems,2,80,0,20,0"]
+    (more / "agents.csv").write_text(head + "\n".join(extra + shared) + "\n")
+    (more / "gems" / "metrics.csv").write_text(metrics.replace(",1,", ",2,"))
+    mod.main([f"v1={run}+{more}", "--marks", "2"])
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["v1_gems_win_pct"] == pytest.approx((50 + 80 + 20) / 3, abs=0.01)
+    assert out["v1_gems_margin_pct"] == pytest.approx((0 + 60 - 60) / 3, abs=0.01)
+    # fsp 0 against gems seeds 0 and 2 (40, 80); fsp 1 against gems 1 (20)
+    assert out["v1_fsp_win_pct"] == pytest.approx((60 + 20) / 2, abs=0.01)
+    # the same seed's game recorded with different results is refused
+    clash = ["gems,0,fsp,0,10,0,90,0"]
+    (more / "agents.csv").write_text(head + "\n".join(extra + clash) + "\n")
+    with pytest.raises(SystemExit):
+        mod.main([f"v1={run}+{more}"])
