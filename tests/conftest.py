@@ -1,3 +1,4 @@
+import contextlib
 import dataclasses
 import os
 import types
@@ -18,11 +19,10 @@ FAST_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 on a small CPU (the MLIR fusion emitters dominate it)."""
 
 
-@pytest.fixture(scope="module")
-def fast_compile():
-    """XLA's optimisations off while the end-to-end runs compile (same programs,
-    a fraction of the compile time on a small CPU), and on the CPU the older
-    fusion emitters for every ``Lowered.compile`` (the training chunks)."""
+@contextlib.contextmanager
+def _fast_compiling():
+    """XLA's optimisations off, and on the CPU the older fusion emitters for every
+    ``Lowered.compile`` (the training chunks)."""
     old = jax.config.values["jax_disable_most_optimizations"]
     jax.config.update("jax_disable_most_optimizations", True)
     options = {}
@@ -37,10 +37,29 @@ def fast_compile():
     def compile_fast(self, compiler_options=None, **kw):
         return compile_(self, compiler_options={**options, **(compiler_options or {})}, **kw)
 
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(jax.stages.Lowered, "compile", compile_fast)
+    try:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(jax.stages.Lowered, "compile", compile_fast)
+            yield
+    finally:
+        jax.config.update("jax_disable_most_optimizations", old)
+
+
+@pytest.fixture(scope="module")
+def fast_compile():
+    """XLA's optimisations off while the end-to-end runs compile (same programs,
+    a fraction of the compile time on a small CPU), and on the CPU the older
+    fusion emitters for every ``Lowered.compile`` (the training chunks)."""
+    with _fast_compiling():
         yield
-    jax.config.update("jax_disable_most_optimizations", old)
+
+
+@pytest.fixture
+def fast_compile_here():
+    """``fast_compile`` for one test only, in a module whose other tests compare
+    optimised programs against references."""
+    with _fast_compiling():
+        yield
 
 
 @pytest.fixture(scope="module")

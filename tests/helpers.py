@@ -33,3 +33,11 @@ def compiled(fn, *args):
     """``fn`` jitted and compiled for ``args`` through ``Lowered.compile`` (so with
     the ``fast_compile`` fixture's CPU options)."""
     return jax.jit(fn).lower(*args).compile()
+
+
+def fast_compile_env(env: dict) -> dict:
+    """``env`` for a subprocess that compiles as the ``fast_compile`` fixture does:
+    XLA's optimisations off and the CPU's older fusion emitters (through XLA_FLAGS,
+    since the subprocess calls the jitted functions directly)."""
+    flags = f"{env.get('XLA_FLAGS', '')} --xla_cpu_use_fusion_emitters=false".strip()
+    return dict(env, JAX_DISABLE_MOST_OPTIMIZATIONS="1", XLA_FLAGS=flags)

@@ -13,8 +13,12 @@ from envs_jax.base import EnvSpec
 PURE_JAX = [
     n for n in envs_jax.registered() if n in ("pong", "volley", "simple_adversary", "ant_sumo")
 ]
-# Shorter episodes for games whose steps are costly (ACM: JSBSim, 20 steps of 0.2 s).
-FAST = {"acm": dict(max_time=4.0)}
+# XLA's optimisations off: these tests check shapes, rules and determinism, not speed.
+pytestmark = pytest.mark.usefixtures("fast_compile")
+
+# Shorter episodes for games whose steps are costly (ACM: JSBSim, 20 steps of 0.2 s;
+# Ant sumo: MJX, 40 steps of one physics substep).
+FAST = {"acm": dict(max_time=4.0), "ant_sumo": dict(max_steps=40, substeps=1)}
 
 
 @pytest.fixture(scope="module", params=envs_jax.registered())

@@ -10,6 +10,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from helpers import fast_compile_env
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -121,7 +122,7 @@ PLUGIN = textwrap.dedent(
 
 
 def _cli(args, tmp_path):
-    env = dict(os.environ, PYTHONPATH=f"{tmp_path}{os.pathsep}{ROOT}")
+    env = fast_compile_env(dict(os.environ, PYTHONPATH=f"{tmp_path}{os.pathsep}{ROOT}"))
     return subprocess.run(
         [sys.executable, str(ROOT / "train.py"), *args],
         cwd=tmp_path,

@@ -10,6 +10,7 @@ import sys
 import textwrap
 
 import pytest
+from helpers import fast_compile_env
 
 SCRIPT = textwrap.dedent(
     """
@@ -49,7 +50,7 @@ SCRIPT = textwrap.dedent(
 
 @pytest.fixture(scope="module")
 def two_device_results():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    env = fast_compile_env(dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2"))
     env["JAX_PLATFORMS"] = "cpu"
     proc = subprocess.run(
         [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600
