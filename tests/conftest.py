@@ -10,74 +10,66 @@ from gemsjax.cli import configure_runtime  # noqa: E402
 
 configure_runtime()  # the command line's CPU runtime settings, before JAX starts
 
+FULL_COMPILE = os.environ.get("GEMSJAX_TEST_FULL_COMPILE", "") == "1"
+"""GEMSJAX_TEST_FULL_COMPILE=1 compiles every test's programs as a user's run does
+(XLA's optimisations on, today's CPU fusion emitters): the check that the fast
+settings below hide nothing, at about twice the suite's time."""
+
+FAST_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
+"""XLA CPU's older fusion emitters: the MLIR fusion emitters take most of a small
+CPU's compile time (half the suite's time; numerics within the tests' tolerances)."""
+
+_flags = os.environ.get("XLA_FLAGS", "")
+if not FULL_COMPILE:
+    os.environ["XLA_FLAGS"] = f"{_flags} {FAST_XLA_FLAG}".strip()
+
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import pytest  # noqa: E402
 
-FAST_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
-"""XLA CPU's older fusion emitters: a third of the compile time of a training chunk
-on a small CPU (the MLIR fusion emitters dominate it)."""
+if not FULL_COMPILE:
+    jax.config.update("jax_disable_most_optimizations", True)
+jax.devices()  # the CPU client reads XLA_FLAGS now, once
+os.environ["XLA_FLAGS"] = _flags  # subprocesses get the command line's settings
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers",
+        "optimized: compile with XLA's optimisations on and today's CPU fusion emitters "
+        "(exact comparisons of programs compiled two ways, and the SAC update)",
+    )
+
+
+@pytest.fixture(autouse=True)
+def _optimized_when_marked(request):
+    """Every test compiles with XLA's optimisations off and the older CPU fusion
+    emitters (same programs, a fraction of the compile time); one marked
+    ``optimized`` compiles as a user's run does, through ``Lowered.compile`` (the
+    trainer's chunks) and every jitted call's optimisation level."""
+    if FULL_COMPILE or request.node.get_closest_marker("optimized") is None:
+        yield
+        return
+    with _compiling(optimized=True):
+        yield
 
 
 @contextlib.contextmanager
-def _fast_compiling():
-    """XLA's optimisations off, and on the CPU the older fusion emitters for every
-    ``Lowered.compile`` (the training chunks)."""
+def _compiling(optimized: bool):
     old = jax.config.values["jax_disable_most_optimizations"]
-    jax.config.update("jax_disable_most_optimizations", True)
-    options = {}
-    if jax.default_backend() == "cpu":
-        try:  # an option this XLA no longer knows is left out
-            jax.jit(jnp.sin).lower(1.0).compile(compiler_options=FAST_CPU_OPTIONS)
-            options = FAST_CPU_OPTIONS
-        except jax.errors.JaxRuntimeError:
-            pass
+    jax.config.update("jax_disable_most_optimizations", not optimized)
+    options = {"xla_cpu_use_fusion_emitters": optimized}
     compile_ = jax.stages.Lowered.compile
 
-    def compile_fast(self, compiler_options=None, **kw):
+    def compile_with(self, compiler_options=None, **kw):
         return compile_(self, compiler_options={**options, **(compiler_options or {})}, **kw)
 
     try:
         with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(jax.stages.Lowered, "compile", compile_fast)
+            mp.setattr(jax.stages.Lowered, "compile", compile_with)
             yield
     finally:
         jax.config.update("jax_disable_most_optimizations", old)
-
-
-@pytest.fixture(scope="module")
-def fast_compile():
-    """XLA's optimisations off while the end-to-end runs compile (same programs,
-    a fraction of the compile time on a small CPU), and on the CPU the older
-    fusion emitters for every ``Lowered.compile`` (the training chunks)."""
-    with _fast_compiling():
-        yield
-
-
-@pytest.fixture
-def fast_compile_here():
-    """``fast_compile`` for one test only, in a module whose other tests compare
-    optimised programs against references."""
-    with _fast_compiling():
-        yield
-
-
-@pytest.fixture(scope="module")
-def unoptimized_compile():
-    """XLA's optimisations off, with today's fusion emitters: for the SAC runs, whose
-    update loop comes out non-finite when the older CPU fusion emitters compile it
-    with the optimisations off (both settings alone compile it right; the programs
-    ``fast_compile`` serves are unaffected)."""
-    old = jax.config.values["jax_disable_most_optimizations"]
-    jax.config.update("jax_disable_most_optimizations", True)
-    yield
-    jax.config.update("jax_disable_most_optimizations", old)
-
-
-def _compiled(fn, *args):
-    """``fn`` jitted and compiled for ``args`` through ``Lowered.compile`` (so with
-    ``fast_compile``'s CPU options)."""
-    return jax.jit(fn).lower(*args).compile()
 
 
 def _program_key(cfg):
@@ -88,7 +80,7 @@ def _program_key(cfg):
 
 
 @pytest.fixture(scope="module")
-def quick(fast_compile):
+def quick():
     """The trainer's initial states and compiled chunks made once per configuration
     for the module: the programs depend on the configuration only, and the tests
     that use it are about the files around them (tests/test_safety.py,

@@ -1,5 +1,7 @@
 """Shared pieces of the tests: the tiny run configuration and compiled calls."""
 
+import os
+
 import jax
 
 import envs_jax
@@ -30,14 +32,15 @@ def tiny_config(env="pong", epochs=2, **kw) -> TrainConfig:
 
 
 def compiled(fn, *args):
-    """``fn`` jitted and compiled for ``args`` through ``Lowered.compile`` (so with
-    the ``fast_compile`` fixture's CPU options)."""
+    """``fn`` jitted and compiled ahead of time for ``args``."""
     return jax.jit(fn).lower(*args).compile()
 
 
 def fast_compile_env(env: dict) -> dict:
-    """``env`` for a subprocess that compiles as the ``fast_compile`` fixture does:
-    XLA's optimisations off and the CPU's older fusion emitters (through XLA_FLAGS,
-    since the subprocess calls the jitted functions directly)."""
+    """``env`` for a subprocess that compiles as the tests do (tests/conftest.py):
+    XLA's optimisations off and the CPU's older fusion emitters (unchanged under
+    GEMSJAX_TEST_FULL_COMPILE=1)."""
+    if os.environ.get("GEMSJAX_TEST_FULL_COMPILE", "") == "1":
+        return env
     flags = f"{env.get('XLA_FLAGS', '')} --xla_cpu_use_fusion_emitters=false".strip()
     return dict(env, JAX_DISABLE_MOST_OPTIMIZATIONS="1", XLA_FLAGS=flags)

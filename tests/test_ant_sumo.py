@@ -336,7 +336,7 @@ def test_one_compiled_step_for_reset_and_stepped_states(env):
 
 
 @pytest.mark.slow
-def test_jit_vmap_and_grad_through_a_short_rollout(fast_compile_here):
+def test_jit_vmap_and_grad_through_a_short_rollout():
     # One physics substep an agent step and XLA's optimisations off: the same
     # MJX step differentiated, in a fraction of the default physics' compile time.
     env = envs_jax.make("ant_sumo", reset_noise=0.0, substeps=1)

@@ -41,8 +41,6 @@ SPEC = genome.GenomeSpec.from_env_spec(ENV.spec)
 ACTOR = Actor(1, (16, 16))
 
 
-_compiled = compiled
-
 
 # Every method on Pong; on the other games the methods whose rules touch the game
 # (PSRO's and GC's own matches, SPDL's gene distribution, MAESTRO's levels, GEMS's
@@ -60,7 +58,7 @@ POOL = dict(rollout_len=50, rollouts_per_epoch=None, epoch_steps=4 * 50 * 2, ste
 
 
 @pytest.mark.parametrize("env, algo", END_TO_END)
-def test_trains_end_to_end(env, algo, tmp_path, fast_compile):
+def test_trains_end_to_end(env, algo, tmp_path):
     cfg = _tiny(env, algo=algo, out=str(tmp_path / algo), **(POOL if env == "pong" else {}))
     run_dir = train(cfg)
     rows = [json.loads(line) for line in open(run_dir / checkpoint.METRICS)]
@@ -176,7 +174,7 @@ def _results(lib, m, seed=0, params=None):
     )
 
 
-def test_psro_payoff_row_matches_direct_play(fast_compile):
+def test_psro_payoff_row_matches_direct_play():
     cap, k = 4, 4
     cur = PSRO(SPEC, ENV, ACTOR, num_scenarios=8, match_times=k, solver_iters=200)
     lib, params = _library(cap, 3)
@@ -184,7 +182,7 @@ def test_psro_payoff_row_matches_direct_play(fast_compile):
     prior = jnp.zeros((cap, cap)).at[0, 1].set(0.25).at[1, 0].set(-0.25)
     state = state.replace(payoff=prior, eval_games=jnp.int32(100))
     key = jax.random.PRNGKey(7)
-    update = _compiled(cur.update, key, state, _results(lib, 8))
+    update = compiled(cur.update, key, state, _results(lib, 8))
     new = update(key, state, _results(lib, 8))
     m = np.asarray(new.payoff)
     np.testing.assert_allclose(m, -m.T)
@@ -197,7 +195,7 @@ def test_psro_payoff_row_matches_direct_play(fast_compile):
     slots = jnp.repeat(jnp.arange(cap), k)
     opp = evaluation.batched_actor_policy(ACTOR, jax.tree.map(lambda b: b[slots], lib.params))
     ego = evaluation.actor_policy(ACTOR, params[2])
-    direct = _compiled(lambda p, kk: evaluation.play(ENV, ego, opp, p, kk), psi, k_play)(
+    direct = compiled(lambda p, kk: evaluation.play(ENV, ego, opp, p, kk), psi, k_play)(
         psi, k_play
     )
     row = np.asarray(direct.outcome).reshape(cap, k).mean(-1)
@@ -218,7 +216,7 @@ def test_psro_payoff_row_matches_direct_play(fast_compile):
     assert float(cur.extra_steps(new2)) == (100 + 5 * k) * 300.0
 
 
-def test_psro_evaluation_stops_after_the_last_filled_chunk(fast_compile):
+def test_psro_evaluation_stops_after_the_last_filled_chunk():
     """Chunks of 2 slots (capacity 5: the last chunk is shifted back to slots 3-4)
     give the rows of one call over the whole capacity for every filled slot, vmapped
     over seeds of different library sizes (exactly: Pong draws nothing from its
@@ -233,7 +231,7 @@ def test_psro_evaluation_stops_after_the_last_filled_chunk(fast_compile):
     for chunk in (2, 16):
         cur = PSRO(SPEC, ENV, ACTOR, 8, match_times=2, solver_iters=10, eval_chunk=chunk)
         rows[chunk] = np.asarray(
-            _compiled(jax.vmap(cur.payoff_row), keys, libs, slots)(keys, libs, slots)
+            compiled(jax.vmap(cur.payoff_row), keys, libs, slots)(keys, libs, slots)
         )
     chunked, whole = rows[2], rows[16]
     np.testing.assert_array_equal(chunked[0, :4], whole[0, :4])  # chunks [0, 1], [2, 3]
@@ -474,7 +472,7 @@ class _OpponentActionReward:
 
 
 @pytest.mark.parametrize("algo", ["gems_noop", "gems"])
-def test_noop_opponent_plays_zero_action(algo, fast_compile):
+def test_noop_opponent_plays_zero_action(algo):
     """The epoch's GenOpt opponent acts through the trainer: zero under No-OP, its
     table (every action +-1) under GEMS (the control)."""
     cfg = resolve(dataclasses.replace(TINY, algo=algo, steps=8 * 300))
@@ -488,7 +486,7 @@ def test_noop_opponent_plays_zero_action(algo, fast_compile):
         genopt_action=jnp.sign(sc.genopt_action) + (sc.genopt_action == 0),
     )
     ts = ts.replace(curriculum=sc)
-    _, metrics = _compiled(lambda s: trainer._epoch(learner, s), ts)(ts)
+    _, metrics = compiled(lambda s: trainer._epoch(learner, s), ts)(ts)
     assert float(metrics.genopt_share) == 1.0
     if algo == "gems_noop":
         assert float(metrics.mean_return) == 0.0

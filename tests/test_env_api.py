@@ -14,7 +14,6 @@ PURE_JAX = [
     n for n in envs_jax.registered() if n in ("pong", "volley", "simple_adversary", "ant_sumo")
 ]
 # XLA's optimisations off: these tests check shapes, rules and determinism, not speed.
-pytestmark = pytest.mark.usefixtures("fast_compile")
 
 # Shorter episodes for games whose steps are costly (ACM: JSBSim, 20 steps of 0.2 s;
 # Ant sumo: MJX, 40 steps of one physics substep).

@@ -203,7 +203,7 @@ def _clock_run(generations, epoch_steps, max_steps=12, fixed_length=None, keys=N
     return cfg, jax.tree.map(lambda x: np.asarray(x)[0], states), metrics
 
 
-def test_the_pool_credits_whole_episodes_through_the_queue(clock, fast_compile):
+def test_the_pool_credits_whole_episodes_through_the_queue(clock):
     # 6 envs (3 scenarios x 2), 8 steps each a generation, episodes of 1 to 12
     # steps: some end within a generation, some are carried into the next ones.
     gens = 5
@@ -230,7 +230,7 @@ def test_the_pool_credits_whole_episodes_through_the_queue(clock, fast_compile):
     assert int(states.epoch) == gens and int(states.env_steps) == gens * 48
 
 
-def test_a_pool_smaller_than_the_population_takes_it_in_a_random_order(clock, fast_compile):
+def test_a_pool_smaller_than_the_population_takes_it_in_a_random_order(clock):
     # 2 envs for 3 scenarios x 2: 24 steps an env a generation, so most episodes
     # begin and end in one; the queue follows each generation's drawn order.
     gens, keys = 4, []
@@ -254,7 +254,7 @@ def test_a_pool_smaller_than_the_population_takes_it_in_a_random_order(clock, fa
     np.testing.assert_array_equal(trainer.queue_order(jnp.asarray(keys[0]), 3, 6, 2), [0, 1, 2])
 
 
-def test_the_pool_agrees_with_whole_episode_epochs(clock, fast_compile):
+def test_the_pool_agrees_with_whole_episode_epochs(clock):
     # Every episode lasts the 8 steps of a generation, so each env ends its episode
     # on the generation's last step and starts the next population at once: the
     # pool plays what a whole-episode epoch plays, scenario b // E in env b.
@@ -335,7 +335,7 @@ POOL = tiny_config(
     rollouts_per_epoch=None,
     epoch_steps=8 * 50 * 2,  # 100 steps an env: Pong's episodes run on across generations
     steps=8 * 50 * 2 * 4,
-    # One compiled size: XLA without its optimisations (fast_compile) may round a
+    # One compiled size: XLA without its optimisations (the tests' default) may round a
     # scan of 2 epochs and one of 1 differently.
     epochs_per_chunk=1,
     ppo=PPOConfig(hidden=(16, 16), num_minibatches=2, update_epochs=1),
@@ -349,7 +349,7 @@ def _rows(run_dir):
     return rows
 
 
-def test_pool_resume_matches_uninterrupted_run(tmp_path, fast_compile):
+def test_pool_resume_matches_uninterrupted_run(tmp_path):
     full = train(dataclasses.replace(POOL, out=str(tmp_path / "full")))
     part = train(dataclasses.replace(POOL, out=str(tmp_path / "part"), steps=POOL.steps // 4))
     train(dataclasses.replace(POOL, resume=str(part), steps=POOL.steps))

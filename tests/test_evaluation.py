@@ -40,7 +40,7 @@ TINY = dict(
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory, fast_compile):
+def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
     return [
         train(TrainConfig(algo=algo, out=str(root / algo), **TINY))

@@ -25,7 +25,7 @@ GAMES = 20
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory, fast_compile):
+def run(tmp_path_factory):
     """Two seeds, four epochs in two chunks of one compiled size."""
     out = tmp_path_factory.mktemp("reporting") / "run"
     cfg = tiny_config(out=str(out), num_seeds=2, epochs=4, epochs_per_chunk=2, final_games=GAMES)
@@ -134,7 +134,7 @@ def test_final_report_matches_a_direct_evaluation(run):
         assert f"| untrained (seed 0) | {name} | {row['win']:.0f} | {row['tie']:.0f} |" in md
 
 
-def test_flags_turn_the_logs_off(tmp_path, capsys, fast_compile):
+def test_flags_turn_the_logs_off(tmp_path, capsys):
     out = tmp_path / "off"
     argv = ["--scenarios", "4", "--rollout-len", "300", "--rollouts-per-epoch", "1"]
     argv += ["--epoch-steps", "0"]

@@ -232,7 +232,7 @@ SAC_METHODS = [
 
 
 @pytest.mark.parametrize("algo", SAC_METHODS)
-def test_every_method_trains_with_sac(algo, tmp_path, unoptimized_compile):
+def test_every_method_trains_with_sac(algo, tmp_path):
     run_dir = train(_sac_tiny(algo=algo, out=str(tmp_path / algo)))
     rows = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]
     assert len(rows) == 2 and all(np.isfinite(v) for r in rows for v in r.values())
@@ -243,7 +243,7 @@ def test_every_method_trains_with_sac(algo, tmp_path, unoptimized_compile):
     assert act.shape == (5, agent.spec.act_dim) and np.all(np.abs(np.asarray(act)) <= 1)
 
 
-def test_sac_resume_matches_uninterrupted_run(tmp_path, unoptimized_compile):
+def test_sac_resume_matches_uninterrupted_run(tmp_path):
     cfg = _sac_tiny(epochs=2, epochs_per_chunk=1)
     full = train(dataclasses.replace(cfg, out=str(tmp_path / "full")))
     part = train(dataclasses.replace(cfg, out=str(tmp_path / "part"), steps=cfg.steps // 2))
@@ -270,6 +270,7 @@ def test_paper_learner_per_game():
 
 
 @pytest.mark.slow
+@pytest.mark.optimized  # most of its time is training, which the optimisations speed up
 def test_sac_gems_learns_pong(tmp_path):
     # A small budget: 16 scenarios, 60k env steps, a gradient step per 2 env steps
     # (about 40 s on a 2-core CPU; it wins about 90% against both players there).

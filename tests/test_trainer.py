@@ -43,7 +43,6 @@ def test_seats_pad_sides():
 
 
 @pytest.mark.slow
-@pytest.mark.usefixtures("fast_compile_here")
 def test_learns_to_beat_random_paddle(tmp_path):
     cfg = dataclasses.replace(
         SMALL,
@@ -69,7 +68,6 @@ def test_learns_to_beat_random_paddle(tmp_path):
     assert rows[-1]["env_steps"] >= 400_000 and rows[-1]["library_size"] == len(rows) + 1
 
 
-@pytest.mark.usefixtures("fast_compile_here")
 def test_run_folder_metrics_and_agent(tmp_path):
     run_dir = train(dataclasses.replace(SMALL, out=str(tmp_path / "r"), num_seeds=2))
     for name in ("config.json", "metrics.jsonl", "checkpoint.msgpack", "agent.msgpack"):
@@ -114,9 +112,9 @@ def _params(run_dir):
     return checkpoint.load_checkpoint(run_dir, resolve(cfg), states)
 
 
+@pytest.mark.optimized
 def test_resume_matches_uninterrupted_run(tmp_path):
-    # XLA's optimisations on (no fast_compile): the bit-for-bit comparison is of the
-    # programs a user's runs compile.
+    # The bit-for-bit comparison is of the programs a user's runs compile.
     full = train(dataclasses.replace(SMALL, out=str(tmp_path / "full")))
     part_cfg = dataclasses.replace(SMALL, out=str(tmp_path / "part"), steps=16 * 300 * 1)
     part = train(part_cfg)
@@ -134,7 +132,6 @@ def test_resume_matches_uninterrupted_run(tmp_path):
         assert ra == rb
 
 
-@pytest.mark.usefixtures("fast_compile_here")
 def test_unrolled_scans_compute_the_same_run(tmp_path):
     # --scan-unroll changes how XLA loops, not what it computes: one epoch (6
     # rollouts of 50 steps, so an unroll of 4 leaves a remainder of 2; 2
@@ -170,7 +167,6 @@ def test_bad_settings_fail_before_compiling(tmp_path, change, message):
     assert not (tmp_path / "x").exists()
 
 
-@pytest.mark.usefixtures("fast_compile_here")
 def test_bad_resume_folders(tmp_path):
     with pytest.raises(RunError, match="no such run folder"):
         train(dataclasses.replace(SMALL, resume=str(tmp_path / "missing")))
@@ -192,7 +188,6 @@ def test_bad_resume_folders(tmp_path):
         train(dataclasses.replace(SMALL, resume=str(run)))
 
 
-@pytest.mark.usefixtures("fast_compile_here")
 def test_game_options_travel_with_the_run(tmp_path):
     """--env-options sets the game's fields for training and is saved, so what
     loads the run plays the same game; a round robin refuses to mix games."""
@@ -225,7 +220,6 @@ def test_cli_reports_errors_without_traceback(tmp_path, capsys):
     assert "mutation-rate" in capsys.readouterr().err and not (tmp_path / "y").exists()
 
 
-@pytest.mark.usefixtures("fast_compile_here")
 def test_nan_stops_and_keeps_last_checkpoint(tmp_path, monkeypatch):
     real = trainer.make_chunk
 
@@ -300,7 +294,6 @@ class _Recorder(Curriculum):
         return 7 * state["updates"]
 
 
-@pytest.mark.usefixtures("fast_compile_here")
 def test_the_trainer_keeps_the_curriculum_contract():
     cfg = resolve(tiny_config(scenarios=6, epochs=3, library_capacity=8))
     spec = genome.GenomeSpec.from_env_spec(envs_jax.make("pong").spec, l_max=cfg.genopt_rows)
