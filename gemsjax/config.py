@@ -179,6 +179,9 @@ class TrainConfig:
     tensorboard: bool = True
     """TensorBoard event files in tb/seed_<s>/ (a scalar per metric, step = env
     steps per seed); needs tensorboardX, else a warning and the run goes on."""
+    curves: bool = True
+    """Draw the run's training curves (metrics.jsonl's panels against env steps per
+    seed) into curves.png when it ends: about a second, matplotlib."""
     wandb: bool = False
     """Log the metrics to Weights & Biases as well (project: $WANDB_PROJECT, else
     gemsjax); needs the wandb package."""

@@ -12,8 +12,8 @@ def tiny_config(env="pong", epochs=2, **kw) -> TrainConfig:
     """As small a run as the trainer allows: 4 scenarios, one rollout of a whole
     episode per epoch (``epoch_steps=0``: every scenario from its start, so an
     epoch's sizes and counts are known), one PPO pass of one minibatch, a 2x8
-    network; no final report (a few seconds a run; tests/test_reporting.py turns
-    it on)."""
+    network; no final report, TensorBoard files or curves.png (a few seconds a
+    run; tests/test_reporting.py turns them on)."""
     max_steps = envs_jax.make(env).spec.max_steps
     args = dict(
         env=env,
@@ -25,6 +25,8 @@ def tiny_config(env="pong", epochs=2, **kw) -> TrainConfig:
         quiet=True,
         library_capacity=4,
         final_games=0,
+        tensorboard=False,
+        curves=False,
         ppo=PPOConfig(hidden=(8, 8), num_minibatches=1, update_epochs=1),
     )
     args.update(kw)

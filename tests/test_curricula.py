@@ -1,9 +1,9 @@
 """The baseline curricula (PSRO, GC+FSP, SPDL+FSP, MAESTRO) and the GEMS ablations:
-every registered method end to end on Pong and the game-touching ones on every
-2-D game (tiny runs), then each
-method's own rules (meta-solver, payoff matrix and its chunked evaluation, PLR
-distribution and replay frequencies, SPDL trust region and KL penalty, GC parents,
-the ablation switches; MAESTRO's own rules are in test_maestro.py)."""
+every registered method end to end on Pong and the game-touching ones on Volley and
+SimpleAdversary (tiny runs), then each method's own rules (meta-solver, payoff
+matrix and its chunked evaluation, PLR distribution and replay frequencies, SPDL
+trust region and KL penalty, GC parents, the ablation switches; MAESTRO's own rules
+are in test_maestro.py)."""
 
 import dataclasses
 import json
@@ -42,12 +42,17 @@ ACTOR = Actor(1, (16, 16))
 
 
 
-# Every method on Pong; on the other games the methods whose rules touch the game
-# (PSRO's and GC's own matches, SPDL's gene distribution, MAESTRO's levels, GEMS's
-# genome). The switch ablations and FSP differ from these only in the curriculum.
-PER_GAME = ("gems", "psro", "gc_fsp", "spdl_fsp", "maestro")
+# Every method on Pong; on the other games GEMS (its genome) and each method whose
+# rules touch the game once: PSRO's and GC's own matches (SimpleAdversary's three
+# players, Volley's), MAESTRO's levels and SPDL's gene distribution (SimpleAdversary's
+# many continuous genes, Volley's signed ones). The switch ablations and FSP differ
+# from these only in the curriculum.
+PER_GAME = {
+    "volley": ("gems", "gc_fsp", "spdl_fsp"),
+    "simple_adversary": ("gems", "psro", "maestro", "spdl_fsp"),
+}
 END_TO_END = [("pong", a) for a in curricula.registered()] + [
-    (g, a) for g in GAMES[1:] for a in PER_GAME
+    (g, a) for g in GAMES[1:] for a in PER_GAME[g]
 ]
 
 

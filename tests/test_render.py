@@ -19,7 +19,6 @@ from envs_jax.base import SIDE_COLORS, Circle, Frame, Line, Rect, Text
 from gemsjax import acting, render
 from gemsjax.run import train
 
-
 KEY = jax.random.PRNGKey(3)
 GAMES_2D = ("pong", "volley", "simple_adversary")
 

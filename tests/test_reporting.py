@@ -3,6 +3,7 @@ curves.png, metrics.csv, TensorBoard event files and W&B logs, each checked
 against metrics.jsonl or a direct evaluation; the flags that turn them off."""
 
 import csv
+import dataclasses
 import json
 import shutil
 import struct
@@ -29,6 +30,7 @@ def run(tmp_path_factory):
     """Two seeds, four epochs in two chunks of one compiled size."""
     out = tmp_path_factory.mktemp("reporting") / "run"
     cfg = tiny_config(out=str(out), num_seeds=2, epochs=4, epochs_per_chunk=2, final_games=GAMES)
+    cfg = dataclasses.replace(cfg, tensorboard=True, curves=True)
     return train(cfg)
 
 
@@ -150,12 +152,18 @@ def test_flags_turn_the_logs_off(tmp_path, capsys):
     assert (out / "metrics.csv").is_file() and (out / "curves.png").is_file()
     config = json.loads((out / "config.json").read_text())
     assert config["tensorboard"] is False and config["final_games"] == 0
+    no_curves = tmp_path / "no-curves"
+    argv[argv.index("--out") + 1] = str(no_curves)
+    assert train_cli.main([*argv, "--no-curves", "--final-games", "0"]) == 0
+    assert not (no_curves / "curves.png").exists() and (no_curves / "tb").is_dir()
+    assert "metrics.csv, tb/)" in capsys.readouterr().out
 
 
 def _copy(run, tmp_path, **changes):
     """The run folder without its logs, and its configuration with ``changes``."""
     copy = tmp_path / "copy"
     shutil.copytree(run, copy, ignore=shutil.ignore_patterns("tb", "final.*", "metrics.csv"))
+    changes = {"tensorboard": True, "curves": True, **changes}
     cfg = resolve(tiny_config(num_seeds=2, epochs=4, out=str(copy), **changes))
     return copy, cfg
 

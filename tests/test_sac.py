@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
-from gemsjax import curricula, evaluation, load_agent
+from gemsjax import evaluation, load_agent
 from gemsjax.config import TrainConfig, resolve
 from gemsjax.learners import SAC, SACConfig, replay
 from gemsjax.learners.base import Rollout
@@ -149,11 +149,15 @@ def _ring_reference(capacity, batches):
     return slots, pos, size
 
 
+ADD = jax.jit(replay.add)  # one program per capacity: the batches have one size
+
+
 @settings(max_examples=40, deadline=None)
 @given(
     capacity=st.integers(1, 12),
+    # batches of 16 (larger than some buffers), each kept transition in order
     batches=st.lists(
-        st.lists(st.tuples(st.integers(0, 10**6), st.booleans()), min_size=1, max_size=20),
+        st.lists(st.tuples(st.integers(0, 10**6), st.booleans()), min_size=16, max_size=16),
         min_size=1,
         max_size=6,
     ),
@@ -165,7 +169,7 @@ def test_replay_ring_wraps_around_like_a_reference(capacity, batches):
         values = np.array([v for v, _ in batch], np.int32)
         keep = np.array([k for _, k in batch])
         pairs.append((values, keep))
-        buf = replay.add(buf, {"x": jnp.asarray(values)}, jnp.asarray(keep))
+        buf = ADD(buf, {"x": jnp.asarray(values)}, jnp.asarray(keep))
     slots, pos, size = _ring_reference(capacity, pairs)
     assert int(buf.pos) == pos and int(buf.size) == size
     assert int(buf.added) == sum(int(k.sum()) for _, k in pairs)
@@ -222,13 +226,11 @@ def _sac_tiny(env="pong", **kw):
     return tiny_config(env, learner="sac", sac=sac, **kw)
 
 
-# Every method whose curriculum touches the learner its own way (regret, V(c),
-# learn weights, its own evaluation games) and plain self-play; GEMS's switch
-# ablations differ from GEMS only inside the curriculum (tests/test_curricula.py
-# trains each of them), so one SAC run of GEMS covers their learner side.
-SAC_METHODS = [
-    m for m in curricula.registered() if not m.startswith("gems_") or m == "gems_nogenetic"
-]
+# Each way a curriculum touches the learner, once: GEMS's regret from SAC's soft
+# value, SPDL's V(c), MAESTRO's learn weights, PSRO's own evaluation games (GC+FSP's
+# are played the same way), and plain self-play. The other methods differ from
+# these only inside the curriculum, which tests/test_curricula.py trains for each.
+SAC_METHODS = ["gems", "spdl_fsp", "maestro", "psro", "selfplay"]
 
 
 @pytest.mark.parametrize("algo", SAC_METHODS)

@@ -201,7 +201,7 @@ class TrainLogs:
         names = [write_metrics_csv(self.run_dir).name]
         if self.cfg.tensorboard and (self.run_dir / TB_DIR).is_dir():
             names.append(f"{TB_DIR}/")
-        curves = plot_run(self.run_dir)
+        curves = plot_run(self.run_dir) if self.cfg.curves else None
         if curves is not None:
             names.append(curves.name)
         if self.cfg.final_games:
