@@ -113,16 +113,21 @@ def atomic_write(path: Path, data: bytes) -> None:
     _fsync_dir(path.parent)
 
 
-def remove_temporaries(run_dir: Path) -> list[Path]:
-    """Delete the temporary files that writers killed mid-write left behind (call
-    only while holding the folder's lock: nobody else writes then)."""
+def temporaries(run_dir: Path) -> list[Path]:
+    """The temporary files that writers killed mid-write left in the run folder."""
     run_dir = Path(run_dir)
+    folders = (run_dir, run_dir / SNAPSHOTS, run_dir / LIBRARY)
+    return [p for f in folders if f.is_dir() for p in f.glob(f".*{_TMP}*")]
+
+
+def remove_temporaries(run_dir: Path) -> list[Path]:
+    """Delete :func:`temporaries` (call only while holding the folder's lock:
+    nobody else writes then)."""
     gone = []
-    for folder in (run_dir, run_dir / SNAPSHOTS, run_dir / LIBRARY):
-        for p in folder.glob(f".*{_TMP}*") if folder.is_dir() else ():
-            with contextlib.suppress(FileNotFoundError):
-                p.unlink()
-                gone.append(p)
+    for p in temporaries(run_dir):
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+            gone.append(p)
     return gone
 
 

@@ -373,6 +373,27 @@ def _saving(what: str, where: _Where):
         raise SaveFailed(f"could not write {what} ({cause}); {where.kept()}") from None
 
 
+def _untidy(plan: Plan) -> bool:
+    """A finished run that a kill after its agent file left untidy: temporary files,
+    metrics past what the checkpoint covers, or metrics.csv or curves.png missing
+    (made again; a final report cut short is not replayed)."""
+    run_dir, cfg = plan.run_dir, plan.config
+    covered = plan.head.get("metrics_bytes")
+    metrics = run_dir / ckpt.METRICS
+    size = metrics.stat().st_size if metrics.exists() else 0
+    return bool(
+        ckpt.temporaries(run_dir)
+        or (covered is not None and size != covered)
+        or _missing_logs(cfg, run_dir)
+    )
+
+
+def _missing_logs(cfg: TrainConfig, run_dir: Path) -> bool:
+    return not (run_dir / "metrics.csv").is_file() or (
+        cfg.curves and not (run_dir / "curves.png").is_file()
+    )
+
+
 def _finished(plan: Plan, log) -> Path:
     c = plan.config
     log(
@@ -392,7 +413,7 @@ def train(config: TrainConfig, log=print, given: Collection[str] | None = None) 
     plan = prepare(config, given)
     check_available(plan.config)
     floor = watchdog_floor()
-    if plan.finished:
+    if plan.finished and not _untidy(plan):
         return _finished(plan, log)
     overwrites = library_overwrites(plan.config)
     if overwrites and parallel.is_writer():  # loud: on stderr, --quiet or not
@@ -409,10 +430,13 @@ def train(config: TrainConfig, log=print, given: Collection[str] | None = None) 
             where.run_dir = plan.run_dir
             if plan.resuming:
                 plan = prepare(config, given)  # again, now that nobody else can write it
-                if plan.finished:
-                    return _finished(plan, log)
             where.epoch = plan.epoch if plan.head else None
             _set_up(plan, log, where)
+            if plan.finished and _missing_logs(plan.config, plan.run_dir):
+                with _saving("the logs", where):  # a kill cut the end of the run short
+                    TrainLogs(plan.config, plan.run_dir, log).finish(None, report=False)
+        if plan.finished:
+            return _finished(plan, log)
         return _loop(plan, log, watchdog, where, writer)
     except KeyboardInterrupt:
         raise TrainingInterrupted(f"interrupted; {where.kept()}") from None

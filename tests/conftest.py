@@ -1,4 +1,3 @@
-import contextlib
 import dataclasses
 import os
 import types
@@ -13,11 +12,11 @@ configure_runtime()  # the command line's CPU runtime settings, before JAX start
 FULL_COMPILE = os.environ.get("GEMSJAX_TEST_FULL_COMPILE", "") == "1"
 """GEMSJAX_TEST_FULL_COMPILE=1 compiles every test's programs as a user's run does
 (XLA's optimisations on, today's CPU fusion emitters): the check that the fast
-settings below hide nothing, at about twice the suite's time."""
+settings below hide nothing (docs/install.md, "The tests")."""
 
 FAST_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
 """XLA CPU's older fusion emitters: the MLIR fusion emitters take most of a small
-CPU's compile time (half the suite's time; numerics within the tests' tolerances)."""
+CPU's compile time (numerics within the tests' tolerances)."""
 
 _flags = os.environ.get("XLA_FLAGS", "")
 if not FULL_COMPILE:
@@ -33,40 +32,27 @@ jax.devices()  # the CPU client reads XLA_FLAGS now, once
 os.environ["XLA_FLAGS"] = _flags  # subprocesses get the command line's settings
 
 
-def pytest_configure(config):
-    config.addinivalue_line(
-        "markers",
-        "optimized: compile with XLA's optimisations on and today's CPU fusion emitters "
-        "(exact comparisons of programs compiled two ways, and the SAC update)",
-    )
-
-
 @pytest.fixture(autouse=True)
 def _optimized_when_marked(request):
     """Every test compiles with XLA's optimisations off and the older CPU fusion
     emitters (same programs, a fraction of the compile time); one marked
-    ``optimized`` compiles as a user's run does, through ``Lowered.compile`` (the
-    trainer's chunks) and every jitted call's optimisation level."""
+    ``optimized`` compiles as a user's run does: the optimisation level of every
+    jitted call, and today's fusion emitters for ``Lowered.compile`` (the
+    trainer's chunks; XLA_FLAGS keeps the older ones for direct calls)."""
     if FULL_COMPILE or request.node.get_closest_marker("optimized") is None:
         yield
         return
-    with _compiling(optimized=True):
-        yield
-
-
-@contextlib.contextmanager
-def _compiling(optimized: bool):
     old = jax.config.values["jax_disable_most_optimizations"]
-    jax.config.update("jax_disable_most_optimizations", not optimized)
-    options = {"xla_cpu_use_fusion_emitters": optimized}
+    jax.config.update("jax_disable_most_optimizations", False)
     compile_ = jax.stages.Lowered.compile
 
-    def compile_with(self, compiler_options=None, **kw):
-        return compile_(self, compiler_options={**options, **(compiler_options or {})}, **kw)
+    def compile_as_a_run_does(self, compiler_options=None, **kw):
+        options = {"xla_cpu_use_fusion_emitters": True, **(compiler_options or {})}
+        return compile_(self, compiler_options=options, **kw)
 
     try:
         with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(jax.stages.Lowered, "compile", compile_with)
+            mp.setattr(jax.stages.Lowered, "compile", compile_as_a_run_does)
             yield
     finally:
         jax.config.update("jax_disable_most_optimizations", old)

@@ -10,6 +10,7 @@ import json
 import os
 import random
 import re
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -230,6 +231,28 @@ class Killer:
             (library / ".00000009-00000010-x.msgpack.tmp-12345").write_bytes(b"half")
             if rng.random() < 0.5:
                 (library / "00000009-00000010-0123456789abcdef.msgpack").write_bytes(b"orphan")
+
+
+def test_a_finished_run_killed_before_its_logs_is_tidied(reference, tmp_path):
+    """Killed after its agent file, while writing metrics.csv: started again, the
+    run is finished, and the folder is tidied as a resume tidies it."""
+    out = tmp_path / "run"
+    shutil.copytree(reference, out)
+    (out / "metrics.csv").unlink()
+    with open(out / ckpt.METRICS, "a") as f:
+        f.write('{"epoch": 99, "se')
+    (out / ".metrics.csv.tmp-12345").write_bytes(b"half")
+    (out / ckpt.LOCK).write_text(json.dumps({"pid": _dead_pid()}))
+    lines = []
+    run.train(dataclasses.replace(CFG, resume=str(out)), log=lines.append)
+    assert any("is finished" in s for s in lines), lines
+    assert_same_run(reference, out)
+    assert (out / "metrics.csv").read_text() == (reference / "metrics.csv").read_text()
+    lines = []  # tidy now: nothing to do, and the folder is not touched
+    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    run.train(dataclasses.replace(CFG, resume=str(out)), log=lines.append)
+    assert len(lines) == 1 and "is finished" in lines[0]
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before
 
 
 @pytest.mark.parametrize("seed", [0, 1])
