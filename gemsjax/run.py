@@ -434,7 +434,7 @@ def train(config: TrainConfig, log=print, given: Collection[str] | None = None) 
             _set_up(plan, log, where)
             if plan.finished and _missing_logs(plan.config, plan.run_dir):
                 with _saving("the logs", where):  # a kill cut the end of the run short
-                    TrainLogs(plan.config, plan.run_dir, log).finish(None, report=False)
+                    TrainLogs(plan.config, plan.run_dir, log).finish(None, final_report=False)
         if plan.finished:
             return _finished(plan, log)
         return _loop(plan, log, watchdog, where, writer)

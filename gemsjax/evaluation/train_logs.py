@@ -191,9 +191,9 @@ class TrainLogs:
         for sink in self._sinks:
             sink.write(rows)
 
-    def finish(self, actor_params, report: bool = True) -> list[str]:
+    def finish(self, actor_params, final_report: bool = True) -> list[str]:
         """After training (``actor_params``: every seed's final actor): close the
-        logs, write metrics.csv, curves.png and (``report``) the final report, print
+        logs, write metrics.csv, curves.png and (``final_report``) the final report, print
         its table. Returns the names written in the run folder."""
         for sink in self._sinks or ():
             sink.close()
@@ -204,7 +204,7 @@ class TrainLogs:
         curves = plot_run(self.run_dir) if self.cfg.curves else None
         if curves is not None:
             names.append(curves.name)
-        if self.cfg.final_games and report:
+        if self.cfg.final_games and final_report:
             if not self.cfg.quiet:
                 self.log(f"playing the final report ({self.cfg.final_games} games a player) ...")
             report = final.evaluate(
