@@ -508,6 +508,8 @@ def _loop(plan: Plan, log, watchdog: Watchdog, where: _Where, writer: bool) -> P
             path = run_dir / ckpt.METRICS
             head = dict(head, metrics_bytes=path.stat().st_size if path.exists() else 0)
         log(f"resuming {run_dir} at epoch {plan.epoch}")
+        if cfg.final_games and writer:  # the final report's untrained row
+            logs.keep_untrained(trainer.initial_actor(learner, cfg.seed))
     else:
         states = watchdog.call(
             "the first call (initial state)", trainer.init_states, learner, seeds

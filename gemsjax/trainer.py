@@ -261,6 +261,13 @@ def init_states(learner: Learner, seeds) -> TrainState:
     return init(keys)
 
 
+def initial_actor(learner: Learner, seed: int):
+    """Seed ``seed``'s initial actor parameters as :func:`init_states` makes them
+    (a leading axis of one seed), made again for a resumed run's final report."""
+    keys = jnp.stack([jax.random.PRNGKey(int(seed))])
+    return jax.jit(jax.vmap(lambda k: init_state(learner, k).params["actor"]))(keys)
+
+
 def state_shapes(learner: Learner, seeds) -> TrainState:
     """The structure, shapes and dtypes of :func:`init_states`' result, traced
     without compiling or running anything (the template a checkpoint loads into)."""

@@ -17,7 +17,7 @@ from helpers import tiny_config
 
 import envs_jax
 import train as train_cli
-from gemsjax import acting, load_agent, trainer
+from gemsjax import acting, checkpoint, load_agent, trainer
 from gemsjax.config import resolve
 from gemsjax.evaluation import final, runs, train_logs
 from gemsjax.run import train
@@ -134,6 +134,16 @@ def test_final_report_matches_a_direct_evaluation(run):
         row = report["untrained"][name]
         assert [row["win"], row["tie"], row["loss"]] == pytest.approx(wtl)
         assert f"| untrained (seed 0) | {name} | {row['win']:.0f} | {row['tie']:.0f} |" in md
+
+
+def test_a_resumed_run_reports_as_the_uninterrupted_one(run, tmp_path):
+    # The untrained row is seed 0's initial actor, made again on resume.
+    cfg = checkpoint.load_config(run)
+    part = train(dataclasses.replace(cfg, out=str(tmp_path / "part"), steps=cfg.steps // 2))
+    train(dataclasses.replace(cfg, out=None, resume=str(part), steps=cfg.steps))
+    a, b = (json.loads((d / "final.json").read_text()) for d in (run, part))
+    a.pop("seconds"), b.pop("seconds")
+    assert a["untrained"] and a == b
 
 
 def test_flags_turn_the_logs_off(tmp_path, capsys):
