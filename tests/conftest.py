@@ -1,5 +1,7 @@
 import dataclasses
 import os
+import subprocess
+import sys
 import types
 
 # Tests run on the CPU; keep XLA from grabbing every core per process.
@@ -19,7 +21,25 @@ FAST_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
 CPU's compile time (numerics within the tests' tolerances)."""
 
 _flags = os.environ.get("XLA_FLAGS", "")
-if not FULL_COMPILE:
+
+
+def _xla_takes(flag: str) -> bool:
+    """Whether this XLA takes ``flag`` in XLA_FLAGS (an unknown one aborts the
+    process): asked once, in a subprocess, by the first process; xdist's workers
+    inherit the answer through the environment."""
+    answer = os.environ.get("GEMSJAX_TEST_XLA_TAKES_FLAG")
+    if answer is None:
+        probe = subprocess.run(
+            [sys.executable, "-c", "import jax; jax.devices()"],
+            env=dict(os.environ, XLA_FLAGS=f"{_flags} {flag}".strip()),
+            capture_output=True,
+        )
+        answer = os.environ["GEMSJAX_TEST_XLA_TAKES_FLAG"] = str(int(probe.returncode == 0))
+    return answer == "1"
+
+
+FAST_EMITTERS = not FULL_COMPILE and _xla_takes(FAST_XLA_FLAG)
+if FAST_EMITTERS:
     os.environ["XLA_FLAGS"] = f"{_flags} {FAST_XLA_FLAG}".strip()
 
 import jax  # noqa: E402
@@ -47,8 +67,8 @@ def _optimized_when_marked(request):
     compile_ = jax.stages.Lowered.compile
 
     def compile_as_a_run_does(self, compiler_options=None, **kw):
-        options = {"xla_cpu_use_fusion_emitters": True, **(compiler_options or {})}
-        return compile_(self, compiler_options=options, **kw)
+        today = {"xla_cpu_use_fusion_emitters": True} if FAST_EMITTERS else {}
+        return compile_(self, compiler_options={**today, **(compiler_options or {})}, **kw)
 
     try:
         with pytest.MonkeyPatch.context() as mp:

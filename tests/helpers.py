@@ -44,5 +44,7 @@ def fast_compile_env(env: dict) -> dict:
     GEMSJAX_TEST_FULL_COMPILE=1)."""
     if os.environ.get("GEMSJAX_TEST_FULL_COMPILE", "") == "1":
         return env
-    flags = f"{env.get('XLA_FLAGS', '')} --xla_cpu_use_fusion_emitters=false".strip()
-    return dict(env, JAX_DISABLE_MOST_OPTIMIZATIONS="1", XLA_FLAGS=flags)
+    env = dict(env, JAX_DISABLE_MOST_OPTIMIZATIONS="1")
+    if os.environ.get("GEMSJAX_TEST_XLA_TAKES_FLAG") == "1":  # asked by tests/conftest.py
+        env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} --xla_cpu_use_fusion_emitters=false".strip()
+    return env
