@@ -234,7 +234,7 @@ SAC_METHODS = ["gems", "spdl_fsp", "maestro", "psro", "selfplay"]
 
 
 @pytest.mark.parametrize("algo", SAC_METHODS)
-def test_every_method_trains_with_sac(algo, tmp_path):
+def test_methods_train_with_sac(algo, tmp_path):
     run_dir = train(_sac_tiny(algo=algo, out=str(tmp_path / algo)))
     rows = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]
     assert len(rows) == 2 and all(np.isfinite(v) for r in rows for v in r.values())
