@@ -1,7 +1,5 @@
 import dataclasses
 import os
-import subprocess
-import sys
 import types
 
 # Tests run on the CPU; keep XLA from grabbing every core per process.
@@ -11,34 +9,11 @@ from gemsjax.cli import configure_runtime  # noqa: E402
 
 configure_runtime()  # the command line's CPU runtime settings, before JAX starts
 
-FULL_COMPILE = os.environ.get("GEMSJAX_TEST_FULL_COMPILE", "") == "1"
-"""GEMSJAX_TEST_FULL_COMPILE=1 compiles every test's programs as a user's run does
-(XLA's optimisations on, today's CPU fusion emitters): the check that the fast
-settings below hide nothing (docs/install.md, "The tests")."""
-
-FAST_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
-"""XLA CPU's older fusion emitters: the MLIR fusion emitters take most of a small
-CPU's compile time (numerics within the tests' tolerances)."""
+from helpers import FAST_XLA_FLAG, FULL_COMPILE, xla_takes  # noqa: E402
 
 _flags = os.environ.get("XLA_FLAGS", "")
 
-
-def _xla_takes(flag: str) -> bool:
-    """Whether this XLA takes ``flag`` in XLA_FLAGS (an unknown one aborts the
-    process): asked once, in a subprocess, by the first process; xdist's workers
-    inherit the answer through the environment."""
-    answer = os.environ.get("GEMSJAX_TEST_XLA_TAKES_FLAG")
-    if answer is None:
-        probe = subprocess.run(
-            [sys.executable, "-c", "import jax; jax.devices()"],
-            env=dict(os.environ, XLA_FLAGS=f"{_flags} {flag}".strip()),
-            capture_output=True,
-        )
-        answer = os.environ["GEMSJAX_TEST_XLA_TAKES_FLAG"] = str(int(probe.returncode == 0))
-    return answer == "1"
-
-
-FAST_EMITTERS = not FULL_COMPILE and _xla_takes(FAST_XLA_FLAG)
+FAST_EMITTERS = not FULL_COMPILE and xla_takes(FAST_XLA_FLAG)
 if FAST_EMITTERS:
     os.environ["XLA_FLAGS"] = f"{_flags} {FAST_XLA_FLAG}".strip()
 

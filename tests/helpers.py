@@ -1,11 +1,38 @@
 """Shared pieces of the tests: the tiny run configuration and compiled calls."""
 
 import os
+import subprocess
+import sys
 
 import jax
 
 import envs_jax
 from gemsjax.config import PPOConfig, TrainConfig
+
+FULL_COMPILE = os.environ.get("GEMSJAX_TEST_FULL_COMPILE", "") == "1"
+"""GEMSJAX_TEST_FULL_COMPILE=1 compiles every test's programs as a user's run does
+(XLA's optimisations on, today's CPU fusion emitters): the check that the fast
+settings of tests/conftest.py hide nothing (docs/install.md, "The tests")."""
+
+FAST_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
+"""XLA CPU's older fusion emitters: the MLIR fusion emitters take most of a small
+CPU's compile time (numerics within the tests' tolerances)."""
+
+
+def xla_takes(flag: str) -> bool:
+    """Whether this XLA takes ``flag`` in XLA_FLAGS (an unknown one aborts the
+    process): asked once, in a subprocess, by the first process; xdist's workers
+    and the tests' subprocesses inherit the answer through the environment."""
+    answer = os.environ.get("GEMSJAX_TEST_XLA_TAKES_FLAG")
+    if answer is None:
+        flags = f"{os.environ.get('XLA_FLAGS', '')} {flag}".strip()
+        probe = subprocess.run(
+            [sys.executable, "-c", "import jax; jax.devices()"],
+            env=dict(os.environ, XLA_FLAGS=flags),
+            capture_output=True,
+        )
+        answer = os.environ["GEMSJAX_TEST_XLA_TAKES_FLAG"] = str(int(probe.returncode == 0))
+    return answer == "1"
 
 
 def tiny_config(env="pong", epochs=2, **kw) -> TrainConfig:
@@ -42,9 +69,9 @@ def fast_compile_env(env: dict) -> dict:
     """``env`` for a subprocess that compiles as the tests do (tests/conftest.py):
     XLA's optimisations off and the CPU's older fusion emitters (unchanged under
     GEMSJAX_TEST_FULL_COMPILE=1)."""
-    if os.environ.get("GEMSJAX_TEST_FULL_COMPILE", "") == "1":
+    if FULL_COMPILE:
         return env
     env = dict(env, JAX_DISABLE_MOST_OPTIMIZATIONS="1")
-    if os.environ.get("GEMSJAX_TEST_XLA_TAKES_FLAG") == "1":  # asked by tests/conftest.py
-        env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} --xla_cpu_use_fusion_emitters=false".strip()
+    if xla_takes(FAST_XLA_FLAG):
+        env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {FAST_XLA_FLAG}".strip()
     return env
