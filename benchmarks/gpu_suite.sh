@@ -13,6 +13,7 @@
 #   benchmarks/gpu_suite.sh pool20     # FSP, GC+FSP, GEMS x 10 seeds on a pool of 20 envs
 #   benchmarks/gpu_suite.sh pool20m50  # GEMS with 50 scenarios against pool20's baselines
 #   benchmarks/gpu_suite.sh pool20ring # pool20 with a library ring of RING (default 16) checkpoints
+#   benchmarks/gpu_suite.sh sacrr      # FSP, GC+FSP, GEMS on SAC (ratio 1) and PPO, 1e6 steps x 5 seeds
 #   benchmarks/gpu_suite.sh pong1 sac pong6
 #
 # Run from the repository root with the package importable (pip install -e . or
@@ -108,12 +109,24 @@ part_pool20ring() {
     --jobs "${JOBS:-1}" --out "$out/pool20-ring$ring" --train-args "--pool-envs 20 --rollout-len 500"
 }
 
+# The learner's effect on the ranking: FSP, GC+FSP and GEMS trained with SAC at
+# the paper's ratio (one gradient step per env step, Table 8) and with PPO, 1e6
+# trained env steps x 5 seeds (a seventh of the budget: SAC's sequential updates
+# bound it), each learner's round robin in a folder of its own. Resumable.
+part_sacrr() {
+  for learner in sac ppo; do
+    timeout "$limit" python benchmarks/reproduce.py --env pong --methods fsp gc_fsp gems \
+      --learner "$learner" --seeds 5 --steps 1000000 --interim-marks 2 --interim-games 50 \
+      --jobs "${JOBS:-3}" --out "$out/rr1e6-$learner"
+  done
+}
+
 [ "$#" -ge 1 ] || { sed -n 2,20p "$0"; exit 2; }
 mkdir -p "$out"
 rc=0
 for part in "$@"; do
   if ! declare -F "part_$part" >/dev/null; then
-    echo "unknown part: $part (acm, batches, pong1, pong1w, pong1u, pong1g, sac, pong6, pool20, pool20m50, pool20ring)" >&2
+    echo "unknown part: $part (acm, batches, pong1, pong1w, pong1u, pong1g, sac, sacrr, pong6, pool20, pool20m50, pool20ring)" >&2
     exit 2
   fi
   echo "== $part ($(date -u +%H:%M:%S), $cores cores)"
