@@ -113,8 +113,9 @@ part_pool20ring() {
 # the paper's ratio (one gradient step per env step, Table 8) and with PPO, 1e6
 # trained env steps x 5 seeds (a seventh of the budget: SAC's sequential updates
 # bound it), each learner's round robin in a folder of its own. Resumable.
+# LEARNERS="sac" (or "ppo") runs one of the two.
 part_sacrr() {
-  for learner in sac ppo; do
+  for learner in ${LEARNERS:-sac ppo}; do
     timeout "$limit" python benchmarks/reproduce.py --env pong --methods fsp gc_fsp gems \
       --learner "$learner" --seeds 5 --steps 1000000 --interim-marks 2 --interim-games 50 \
       --jobs "${JOBS:-3}" --out "$out/rr1e6-$learner"
