@@ -174,6 +174,7 @@ class ACM(Env):
         epoch_steps=0,
     )
     persistent_state = False
+    role_swap_is_mirror = False  # the ego_* and opp_* genes follow the roles
     episode_flags = ("crashed",)
 
     def scripted_action(self, obs):

@@ -254,6 +254,12 @@ class Env(abc.ABC):
     state is JAX arrays; False for ACM, whose state is a handle to host
     simulators that live only as long as the program's reset site and the
     process."""
+    role_swap_is_mirror: ClassVar[bool] = True
+    """Whether flipping only the role gene of a scenario gives the same game seen
+    from the other side (the other genes describe sides, not the ego and its
+    opponent). Then, between deterministic players, a vs b on ``psi`` and b vs a
+    on the flipped ``psi`` are one game, and the round robin plays it once. ACM:
+    False (its genes set the ego's start and the opponent's)."""
     episode_flags: ClassVar[tuple[str, ...]] = ()
     """Keys of bool ``[num_agents]`` entries of ``info``; evaluation records, per
     episode, whether one was set for an ego agent on the step the episode ended

@@ -99,18 +99,31 @@ class Seats(NamedTuple):
 
     def ego_mean(self, x: jax.Array) -> jax.Array:
         """Mean over the ego's real agents of per-agent ``x [*B, N]``: ``[*B]``."""
-        w = self.ego_weight
-        return (self.ego(x) * w).sum(-1) / jnp.maximum(w.sum(-1), 1)
+        return _side_mean(self.ego(x), self.ego_valid)
+
+    def opp_mean(self, x: jax.Array) -> jax.Array:
+        """Mean over the opponent's real agents of per-agent ``x [*B, N]``: ``[*B]``."""
+        return _side_mean(self.opp(x), self.opp_valid)
 
     def ego_any(self, flag: jax.Array) -> jax.Array:
         """Whether per-agent bool ``flag [*B, N]`` holds for an ego agent: ``[*B]``."""
         return (self.ego(flag) & self.ego_valid).any(-1)
+
+    def opp_any(self, flag: jax.Array) -> jax.Array:
+        """Whether per-agent bool ``flag [*B, N]`` holds for an opponent agent: ``[*B]``."""
+        return (self.opp(flag) & self.opp_valid).any(-1)
 
     def join(self, ego_action: jax.Array, opp_action: jax.Array) -> jax.Array:
         """Both sides' actions ``[*B, T, A]`` onto the agents, clipped: ``[*B, N, A]``."""
         e = jnp.einsum("...tn,...td->...nd", self.ego_onehot, jnp.clip(ego_action, -1.0, 1.0))
         o = jnp.einsum("...tn,...td->...nd", self.opp_onehot, jnp.clip(opp_action, -1.0, 1.0))
         return e + o
+
+
+def _side_mean(x: jax.Array, valid: jax.Array) -> jax.Array:
+    """Mean of a side's entries ``x [*B, T]`` over its real seats: ``[*B]``."""
+    w = valid.astype(jnp.float32)
+    return (x * w).sum(-1) / jnp.maximum(w.sum(-1), 1)
 
 
 # -- one step, one episode ----------------------------------------------------------------
@@ -157,6 +170,8 @@ class Episode(NamedTuple):
     steps: jax.Array  # int32: steps until the episode ended (the horizon if not)
     flags: dict  # name -> bool [*B]: the game's episode_flags, for the ego side
     sums: Any  # the hook's sums over the live steps (None without a hook)
+    opp_return: jax.Array  # the opponent side's return (mean over its agents)
+    opp_flags: dict  # name -> bool [*B]: the episode_flags for the opponent side
 
 
 StepHook = Callable[[Any, Any, jax.Array], Any]
@@ -191,10 +206,12 @@ def episode(
         a_o = opponent(seats.opp(obs), t, k_o)
         prev = state
         st = joint_step(env, seats, state, a_e, a_o, k_s)
-        ret = ret + jnp.where(live, seats.ego_mean(st.reward), 0.0)
+        step_ret = jnp.stack([seats.ego_mean(st.reward), seats.opp_mean(st.reward)])
+        ret = ret + jnp.where(live, step_ret, 0.0)
         ended = live & st.done
         outcome = jnp.where(ended, st.info["outcome"], outcome)
-        flags = {n: jnp.where(ended, seats.ego_any(st.info[n]), flags[n]) for n in flag_names}
+        sides = lambda f: jnp.stack([seats.ego_any(f), seats.opp_any(f)])  # noqa: E731
+        flags = {n: jnp.where(ended, sides(st.info[n]), f) for n, f in flags.items()}
         if hook is not None:
             sums = jax.tree.map(_add_live(live), sums, hook(prev, st.state, st.reward))
         steps_t = t + live.astype(jnp.int32)
@@ -213,13 +230,15 @@ def episode(
         t0,
         jnp.ones(shape, bool),
         zeros,
-        zeros,
-        {n: jnp.zeros(shape, bool) for n in flag_names},
+        jnp.zeros((2, *shape), jnp.float32),  # both sides' returns
+        {n: jnp.zeros((2, *shape), bool) for n in flag_names},
         sums0,
     )
     keys = jax.random.split(key, horizon)
     (_, _, steps, _, outcome, ret, flags, sums), _ = jax.lax.scan(body, init, keys)
-    return Episode(outcome, ret, steps, flags, sums)
+    ego_flags = {n: f[0] for n, f in flags.items()}
+    opp_flags = {n: f[1] for n, f in flags.items()}
+    return Episode(outcome, ret[0], steps, ego_flags, sums, ret[1], opp_flags)
 
 
 def _add_live(live):
@@ -297,6 +316,8 @@ class MatchResult(NamedTuple):
     outcome: jax.Array  # [G] ego outcome per game: +1, 0, -1
     ego_return: jax.Array  # [G] the ego side's return (mean over its agents)
     flags: dict = {}  # name -> [G] bool: the game's episode_flags for the ego side
+    opp_return: jax.Array | None = None  # [G] the opponent side's return
+    opp_flags: dict = {}  # name -> [G] bool: the episode_flags for the opponent side
 
     def flag_rate(self, name: str) -> float | None:
         """Share of games in which flag ``name`` was set for the ego side (None:
@@ -323,7 +344,7 @@ def play(env, ego: Policy, opponent: Policy, psi: jax.Array, key: jax.Array) -> 
     state, obs = jax.vmap(env.reset)(jax.random.split(k_reset, psi.shape[0]), psi)
     seats = Seats.of(jax.vmap(env.ego_mask)(psi), spec.team_size)
     ep = episode(env, seats, ego, opponent, state, obs, k_run, spec.max_steps)
-    return MatchResult(ep.outcome, ep.ego_return, ep.flags)
+    return MatchResult(ep.outcome, ep.ego_return, ep.flags, ep.opp_return, ep.opp_flags)
 
 
 def balanced_psi(spec, key, num_games: int) -> jax.Array:

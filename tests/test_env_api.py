@@ -9,6 +9,7 @@ import pytest
 
 import envs_jax
 from envs_jax.base import EnvSpec
+from gemsjax.acting import balanced_psi, play
 
 PURE_JAX = [
     n for n in envs_jax.registered() if n in ("pong", "volley", "simple_adversary", "ant_sumo")
@@ -98,6 +99,28 @@ def test_role_gene_swaps_ego(game):
     a[spec.role_gene], b[spec.role_gene] = 0.0, 1.0
     ma, mb = np.asarray(env.ego_mask(a)), np.asarray(env.ego_mask(b))
     assert not np.any(ma & mb) and np.all(ma | mb)
+
+
+def test_role_swap_is_a_mirror_where_declared(game):
+    """Env.role_swap_is_mirror: b vs a on the role-flipped scenarios is a vs b seen
+    from the other side, exactly (the round robin plays such pairs once)."""
+    env, spec, _ = game
+    w = jax.random.normal(jax.random.PRNGKey(7), (2, spec.obs_dim, spec.act_dim))
+    a, b = (lambda obs, t, key, w=w[i]: jnp.tanh(3.0 * obs @ w) for i in range(2))
+    psi = np.asarray(balanced_psi(spec, jax.random.PRNGKey(8), 8))
+    flipped = psi.copy()
+    r = spec.role_gene
+    flipped[:, r] = spec.psi_low[r] + spec.psi_high[r] - psi[:, r]
+    key = jax.random.PRNGKey(9)
+    ab = play(env, a, b, jnp.asarray(psi), key)
+    ba = play(env, b, a, jnp.asarray(flipped), key)
+    same = [
+        np.array_equal(ab.outcome, -ba.outcome),
+        np.array_equal(ab.ego_return, ba.opp_return),
+        np.array_equal(ab.opp_return, ba.ego_return),
+    ] + [np.array_equal(ab.flags[k], ba.opp_flags[k]) for k in env.episode_flags]
+    # Declared False (ACM): the flipped scenarios are other games.
+    assert all(same) == env.role_swap_is_mirror, same
 
 
 def test_jit_vmap_rollout_determinism_and_outcomes(game):

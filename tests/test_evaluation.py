@@ -110,6 +110,26 @@ def test_chunked_calls_give_the_same_games(rr, runs):
     np.testing.assert_allclose(chunked.ego_return, rr.ego_return)
 
 
+def test_mirrored_pairs_are_played_once_and_equal_playing_both(rr):
+    lines = []
+    both = tournament.round_robin(
+        rr.runs, games=GAMES, include_scripted=True, mirror=False, log=lines.append
+    )
+    np.testing.assert_array_equal(both.outcome, rr.outcome)
+    np.testing.assert_array_equal(both.ego_return, rr.ego_return)
+    np.testing.assert_array_equal(both.played, rr.played)
+    # Without the mirror every ordered pair is played; with it, the pairs below the
+    # diagonal are filled in, except those with the random player (seat-bound noise).
+    A = len(rr.agents)
+    assert lines[-1] == f"played {A * A}/{A * A} pairs x {GAMES} games"
+    lines.clear()
+    tournament.round_robin(rr.runs, games=GAMES, include_scripted=True, log=lines.append)
+    noisy = [a for a, ag in enumerate(rr.agents) if ag.kind == tournament.RANDOM]
+    n = sum(1 for a in range(A) for b in range(A) if a <= b or {a, b} & set(noisy))
+    assert n == A * (A + 1) // 2 + A - 1  # one random player
+    assert lines[-1] == f"played {n}/{n} pairs x {GAMES} games"
+
+
 def test_win_tie_loss_add_up(rr):
     stats = rr.agent_stats()
     np.testing.assert_allclose(stats["win"] + stats["tie"] + stats["loss"], 100.0)

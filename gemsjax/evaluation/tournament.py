@@ -4,9 +4,14 @@ robins (paper 4.3, Figure 6): the games, and the statistics of what was played.
 The games. All pairs play the same ``games`` scenarios: ``games / 2`` random ones
 (:func:`gemsjax.evaluation.balanced_psi`), each played once from each side, so
 every agent plays each side equally often and on the same starts. The ordered
-pair (b, a) plays the mirror images of (a, b)'s games (same scenario and keys,
-sides swapped), so for deterministic policies "a vs b" and "b vs a" are the same
-games seen from either side and the tables are exact mirrors.
+pair (b, a) plays (a, b)'s scenarios with the role gene flipped (same keys). In a
+game whose role swap is a mirror (``Env.role_swap_is_mirror``: all but ACM),
+those are (a, b)'s games seen from the other side, so between deterministic
+players "b vs a" is "a vs b" with the outcome negated and the returns swapped:
+such a pair is played once and its mirror filled in (``mirror``), and the tables
+are exact mirrors. In ACM, whose genes set the ego's start and the opponent's,
+(b, a) plays other games, so both orders are played; so are pairs with the
+random player, whose noise follows the seat.
 
 The computation. The actors of all runs with one network shape are stacked into
 one ``[A, ...]`` parameter pytree; one jitted call vmaps
@@ -233,6 +238,7 @@ def round_robin(
     deterministic: bool = True,
     include_scripted: bool = False,
     self_matches: bool = True,
+    mirror: bool = True,
     max_games_per_call: int = DEFAULT_MAX_GAMES_PER_CALL,
     log: Callable[[str], None] | None = None,
 ) -> RoundRobin:
@@ -241,7 +247,9 @@ def round_robin(
     games. ``deterministic``: actors play their mean (else a Gaussian sample).
     ``include_scripted``: add the game's scripted player, a uniform random player
     and a zero-action player as reference agents. ``self_matches``: also play each agent against
-    itself (a method's diagonal entry then exists even with one seed)."""
+    itself (a method's diagonal entry then exists even with one seed). ``mirror``:
+    where the mirrored games are the same games (module docstring), play them once
+    (False: play every ordered pair, for a check)."""
     if max_games_per_call < 1:
         raise ValueError(f"max_games_per_call must be >= 1, got {max_games_per_call}")
     if not runs:
@@ -255,7 +263,8 @@ def round_robin(
     else:
         runs = load_runs([r if not isinstance(r, Run) else (r.label, r.path) for r in runs])
     env_name, env_options = runs[0].env, runs[0].env_options
-    spec = make_env(runs[0].config).spec
+    env = make_env(runs[0].config)
+    spec = env.spec
     psi, psi_m, key = scenarios(spec, games, seed)
 
     # Agents and the parameter stacks, one per network shape.
@@ -273,7 +282,7 @@ def round_robin(
             agents.append(AgentRef(run.label, ACTOR, seed_s, r_i, s, g, offset + s))
     reference = []
     if include_scripted:
-        if not make_env(runs[0].config).has_scripted_player():
+        if not env.has_scripted_player():
             raise ValueError(f"{env_name} has no scripted player (Env.scripted_action)")
         for label, kind in REFERENCES.items():
             if label in {r.label for r in runs}:
@@ -289,14 +298,22 @@ def round_robin(
     if not pairs:
         raise ckpt.RunError("nothing to play: one agent and no self matches")
 
+    mirror = mirror and deterministic and env.role_swap_is_mirror
+
+    def mirrored(a: int, b: int) -> bool:
+        """Whether (a, b) is filled in from (b, a) rather than played."""
+        return mirror and a > b and RANDOM not in (agents[a].kind, agents[b].kind)
+
     outcome = np.zeros((A, A, games), np.int8)
     ego_return = np.zeros((A, A, games), np.float32)
+    opp_return = np.zeros((A, A, games), np.float32)
     played = np.zeros((A, A), bool)
     per_call = max(1, max_games_per_call // games)
     t0 = time.perf_counter()
     by_groups: dict[tuple[int, int], list[tuple[int, int]]] = {}
     for a, b in pairs:
-        by_groups.setdefault((agents[a].group, agents[b].group), []).append((a, b))
+        if not mirrored(a, b):
+            by_groups.setdefault((agents[a].group, agents[b].group), []).append((a, b))
     psi_j, psi_mj = jnp.asarray(psi), jnp.asarray(psi_m)
     for (g_e, g_o), group_pairs in by_groups.items():
         fn = _match_fn(env_name, env_options, archs[g_e], archs[g_o], deterministic)
@@ -322,9 +339,14 @@ def round_robin(
             n = len(chunk)
             outcome[ea[:n], ob[:n]] = np.rint(o[:n]).astype(np.int8)
             ego_return[ea[:n], ob[:n]] = ret[:n]
+            opp_return[ea[:n], ob[:n]] = np.asarray(res.opp_return)[:n]
             played[ea[:n], ob[:n]] = True
             if log:
                 log(f"played {start + n}/{len(group_pairs)} pairs x {games} games")
+    for a, b in pairs:
+        if mirrored(a, b):
+            outcome[a, b], ego_return[a, b] = -outcome[b, a], opp_return[b, a]
+            played[a, b] = True
     seconds = time.perf_counter() - t0
     methods = [r.label for r in runs] + reference
     rr = RoundRobin(
