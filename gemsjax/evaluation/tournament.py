@@ -155,6 +155,7 @@ class RoundRobin:
     ego_return: np.ndarray  # [A, A, games] float32
     played: np.ndarray  # [A, A] bool
     seconds: float = 0.0
+    pairs_played: int = 0  # ordered pairs whose games were played (the rest mirrored)
     pair: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # [M, M] tables
     overall: dict[str, dict[str, dict[str, float]]] = dataclasses.field(default_factory=dict)
 
@@ -200,6 +201,7 @@ class RoundRobin:
             "deterministic": self.deterministic,
             "self_matches": self.self_matches,
             "seconds": self.seconds,
+            "pairs_played": self.pairs_played,
             "runs": [
                 {
                     "label": r.label,
@@ -366,6 +368,7 @@ def round_robin(
         ego_return=ego_return,
         played=played,
         seconds=seconds,
+        pairs_played=sum(len(p) for p in by_groups.values()),
     )
     rr.pair, rr.overall = summarize(rr)
     return rr
