@@ -601,13 +601,15 @@ def _loop(plan: Plan, log, watchdog: Watchdog, where: _Where, writer: bool) -> P
                 chunk_i % cfg.log_every_chunks == 0 or done_epochs == total_epochs
             ):
                 last = {k: float(np.mean(v[:, -1])) for k, v in metrics.flat().items()}
+                trained = last["trained_share"]  # shown where the curriculum withholds levels
+                withheld = f"trained {trained:.2f} | " if trained < 1 else ""
                 eta = (total_epochs - done_epochs) * cfg.steps_per_epoch * cfg.num_seeds / rate
                 log(
                     f"epoch {done_epochs}/{total_epochs} | {int(last['env_steps']):,} steps/seed | "
                     f"{rate:,.0f} steps/s | W:T:L {last['win_rate']:.2f}:{last['tie_rate']:.2f}:"
                     f"{last['loss_rate']:.2f} | regret {last['mean_regret']:.3g} | "
                     f"library {int(last['library_size'])} | genopt {last['genopt_share']:.2f} | "
-                    f"ETA {_fmt_time(eta)}"
+                    f"{withheld}ETA {_fmt_time(eta)}"
                 )
                 sys.stdout.flush()
     finally:

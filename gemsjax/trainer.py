@@ -140,6 +140,7 @@ class EpochMetrics(NamedTuple):
     extra_steps: jax.Array
     carried_episodes: jax.Array  # of ``episodes``: issued by an earlier generation, to none
     scored_share: jax.Array  # share of the scenarios with an outcome G (a credited episode)
+    trained_share: jax.Array  # the generation's mean learn weight (robust PLR withholds new levels)
     learner: dict  # the learner's statistics (its ``stat_names``)
 
     def flat(self) -> dict:
@@ -328,6 +329,7 @@ def _end_generation(learner: Learner, ts: TrainState, key, sc, ls, stats, per_sc
         extra_steps=cur.extra_steps(new_cur).astype(jnp.float32),
         carried_episodes=ended["carried"],
         scored_share=(results.episodes > 0).mean(),
+        trained_share=cur.learn_weight(ts.curriculum).mean(),
         learner=jax.tree.map(jnp.mean, stats),
     )
     return lib, new_cur, env_steps, metrics

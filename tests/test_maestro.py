@@ -6,17 +6,21 @@ the ring wrap, jit + vmap over seeds, and the gems_nogenetic ablation's single
 buffer of whole genomes. End-to-end runs are in test_curricula.py."""
 
 import dataclasses
+import warnings
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import tiny_config
 from scipy import stats
 
 import envs_jax
 from gemsjax import curricula, genome, library
 from gemsjax.curricula.base import Context, EpochResults
 from gemsjax.curricula.maestro import LevelBuffers, LevelReplay, LevelReplayConfig
+from gemsjax.evaluation.runs import metrics_rows
+from gemsjax.run import train
 
 ENV = envs_jax.make("pong")
 SPEC = genome.GenomeSpec.from_env_spec(ENV.spec)
@@ -405,3 +409,22 @@ def test_options_and_defaults():
     for bad in ("coplayer_exploration='x'", "coplayer_prioritisation='y'", "min_fill=2"):
         with pytest.raises(ValueError, match="out of range"):
             curricula.method("maestro").options((bad,)).check()
+
+
+def test_a_run_whose_buffers_never_fill_says_it_trained_nothing(tmp_path):
+    """Robust PLR trains on replayed levels only: with Table 9's buffer of 1000 a
+    tiny run replays none, so its learner never trains; the run says so. With a
+    buffer of 2 (one level to replay from) later generations train."""
+    with pytest.warns(UserWarning, match="trained on no scenario"):
+        run = train(tiny_config(algo="maestro", epochs=3, out=str(tmp_path / "never")))
+    assert [r["trained_share"] for r in metrics_rows(run)] == [0.0, 0.0, 0.0]
+    assert all(r["approx_kl"] == 0.0 for r in metrics_rows(run))  # no PPO step was taken
+
+    options = ("buffer=2", "min_fill=0.5")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        run = train(
+            tiny_config(algo="maestro", epochs=3, algo_options=options, out=str(tmp_path / "two"))
+        )
+    shares = [r["trained_share"] for r in metrics_rows(run)]
+    assert shares[0] == 0.0 and max(shares) > 0.0  # the first generation has nothing to replay

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import os
 import uuid
+import warnings
 from pathlib import Path
 
 import jax
@@ -27,7 +28,7 @@ from gemsjax.agent import make_actor
 from gemsjax.config import TrainConfig, make_env
 from gemsjax.evaluation import final
 from gemsjax.evaluation.plots import plot_run
-from gemsjax.evaluation.runs import write_metrics_csv
+from gemsjax.evaluation.runs import metrics_rows, write_metrics_csv
 from gemsjax.parallel import to_host
 
 TB_DIR = "tb"
@@ -199,6 +200,16 @@ class TrainLogs:
             sink.close()
         self._sinks = None
         names = [write_metrics_csv(self.run_dir).name]
+        shares = [r["trained_share"] for r in metrics_rows(self.run_dir) if "trained_share" in r]
+        if shares and max(shares) == 0:
+            warnings.warn(
+                f"{self.run_dir}: the learner trained on no scenario in this run: "
+                f"{self.cfg.algo} trains only on replayed levels (robust PLR), and no "
+                "level buffer held min_fill x buffer levels, so none was replayed. Give "
+                "it more generations or scenarios, or --algo-options buffer=N, min_fill=F "
+                "or train_new_levels=true",
+                stacklevel=2,
+            )
         if self.cfg.tensorboard and (self.run_dir / TB_DIR).is_dir():
             names.append(f"{TB_DIR}/")
         curves = plot_run(self.run_dir) if self.cfg.curves else None
