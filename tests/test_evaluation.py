@@ -35,6 +35,8 @@ TINY = dict(
     epochs_per_chunk=1,
     snapshot_every=8 * 300,  # one epoch: interim snapshots after epochs 1 and 2
     final_games=0,
+    tensorboard=False,  # tests/test_reporting.py checks the run's own logs
+    curves=False,
     ppo=PPOConfig(hidden=(16, 16), num_minibatches=2, update_epochs=1),
 )
 

@@ -29,6 +29,8 @@ SMALL = TrainConfig(
     epochs_per_chunk=2,
     quiet=True,
     final_games=0,
+    tensorboard=False,  # tests/test_reporting.py checks the logs
+    curves=False,
     ppo=PPOConfig(hidden=(32, 32), num_minibatches=2, update_epochs=2),
 )
 
