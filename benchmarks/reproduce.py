@@ -4,6 +4,8 @@
     python benchmarks/reproduce.py --env volley --seeds 5 --ablations
     python benchmarks/reproduce.py --env pong --steps 500000 --out runs/repro-small
     python benchmarks/reproduce.py --env ant_sumo --methods fsp gems --seeds 2 --steps 2500000
+    python benchmarks/reproduce.py --env acm --methods gems_noregret gems_novic \
+        --field fsp psro gc_fsp spdl_fsp maestro gems      # ablations vs the baselines
 
 Trains every method of the paper (FSP, PSRO, GC+FSP, SPDL+FSP, MAESTRO, GEMS;
 ``--ablations`` adds GEMS's six ablations) with the same trainer and learner
@@ -12,6 +14,12 @@ seeds of a method vmapped in one program, then plays the round robin (every
 agent against every other over ``--games`` random scenarios, sides balanced) and
 writes the tables, heat map, curves and ``report.md`` with the paper's Table 1
 beside ours into ``--out``.
+
+``--field`` compares ``--methods`` against methods trained earlier in ``--out``
+(the paper's ablation study, 5.3: "ablated models against fully trained
+baselines", its Table 2): each of ``--methods`` plays only the field's agents and
+the reference players, not each other, and the tables go to ``<out>/vs-field``,
+leaving the field's own round robin in ``--out``.
 
 Resumable: a method whose run folder has its final agent is not trained again; one
 with a checkpoint continues from it; the round robin is replayed at the end. Each
@@ -102,6 +110,46 @@ LABELS = {
     "spdl_fsp": "SPDL+FSP",
     "maestro": "MAESTRO",
     "gems": "GEMS",
+    "gems_noregret": "NoRegret",
+    "gems_nogenetic": "NoGenetic",
+    "gems_nocrossover": "NoCrossover",
+    "gems_nogenopt": "NoGenOpt",
+    "gems_novic": "NoVic",
+    "gems_noop": "No-OP",
+}
+# Paper Tables 2 and 3: mean return against the baselines and GEMS (ACM's ablations:
+# Table 2; the methods: Table 3).
+PAPER_RETURN = {
+    "pong": {
+        "fsp": 0.197,
+        "psro": 0.141,
+        "gc_fsp": 0.159,
+        "spdl_fsp": -0.386,
+        "maestro": -0.578,
+        "gems": 0.466,
+    },
+    "volley": {
+        "fsp": -0.143,
+        "psro": -0.145,
+        "gc_fsp": -0.004,
+        "spdl_fsp": 0.192,
+        "maestro": -0.094,
+        "gems": 0.194,
+    },
+    "acm": {
+        "fsp": 94.498,
+        "psro": 83.274,
+        "gc_fsp": -124.304,
+        "spdl_fsp": -97.987,
+        "maestro": -226.845,
+        "gems": 139.080,
+        "gems_noregret": 128.416,
+        "gems_nogenetic": -234.64,
+        "gems_nocrossover": 75.808,
+        "gems_novic": -218.267,
+        "gems_nogenopt": -213.751,
+        "gems_noop": -243.172,
+    },
 }
 
 
@@ -191,7 +239,16 @@ def train_method(args, algo: str, run_dir: Path, log) -> float:
 
 def report(args, rr, train_seconds: dict[str, float], agent_rows: list[dict]) -> str:
     paper = PAPER_TABLE1.get(args.env, {})
+    paper_return = PAPER_RETURN.get(args.env, {})
     wins = stats.seed_scores(agent_rows, rr.trained)
+    against = "the other methods"
+    if rr.challengers:
+        field = [m for m in rr.trained if m not in rr.challengers]
+        against = (
+            f"the field ({', '.join(LABELS.get(m, m) for m in field)}) for "
+            f"{', '.join(LABELS.get(m, m) for m in rr.challengers)}; the field's rows are "
+            "against those challengers"
+        )
     lines = [
         f"# Reproduction on {args.env}",
         "",
@@ -199,12 +256,13 @@ def report(args, rr, train_seconds: dict[str, float], agent_rows: list[dict]) ->
         f"round robin over {args.games} games per pair (sides balanced, deterministic "
         "policies). Command: `python benchmarks/reproduce.py " + " ".join(args.argv) + "`.",
         "",
-        "Mean Win:Tie:Lose % against the other methods (the paper's Table 1 layout);"
-        " ± is the standard deviation over a method's seeds; the interval is a"
-        " bootstrap 95% interval of the mean win % over seeds.",
+        f"Mean Win:Tie:Lose % and return against {against} (the paper's Table 1 and"
+        " Tables 2-3 layouts); ± is the standard deviation over a method's seeds; the"
+        " interval is a bootstrap 95% interval of the mean win % over seeds.",
         "",
-        "| method | ours W:T:L | win % 95% interval | paper W:T:L | training s after compiling |",
-        "|---|---|---|---|---|",
+        "| method | ours W:T:L | win % 95% interval | paper W:T:L | ours return | paper return "
+        "| training s after compiling |",
+        "|---|---|---|---|---|---|---|",
     ]
     for m in rr.trained:
         o = rr.overall[m]["vs_others"]
@@ -215,12 +273,14 @@ def report(args, rr, train_seconds: dict[str, float], agent_rows: list[dict]) ->
         p = paper.get(m)
         theirs = " : ".join(str(v) for v in p) if p else "–"
         lo, hi = stats.bootstrap_interval(wins[m]) if len(wins[m]) else (np.nan, np.nan)
+        ret = f"{o['return']:.3g}±{o['return_std']:.2g}"
+        paper_ret = f"{paper_return[m]:.3g}" if m in paper_return else "–"
         lines.append(
-            f"| {LABELS.get(m, m)} | {ours} | [{lo:.0f}, {hi:.0f}] | {theirs} | "
-            f"{train_seconds.get(m, 0):.0f} |"
+            f"| {LABELS.get(m, m)} | {ours} | [{lo:.0f}, {hi:.0f}] | {theirs} | {ret} | "
+            f"{paper_ret} | {train_seconds.get(m, 0):.0f} |"
         )
     gems = rr.overall.get("gems", {}).get("vs_others")
-    if gems:
+    if gems and "gems" not in rr.challengers:
         lines += ["", "GEMS's win rate against each other method's, head to head:", ""]
         lines += ["| vs | GEMS win % | GEMS loss % |", "|---|---|---|"]
         gi = rr.methods.index("gems")
@@ -234,7 +294,8 @@ def report(args, rr, train_seconds: dict[str, float], agent_rows: list[dict]) ->
     lines += [
         "",
         "Full tables: `roundrobin.md`; heat map `heatmap.png`; curves `curves.png`;"
-        " interim round robins (paper Figure 6) `interim.md`, `interim.png`.",
+        " interim round robins (paper Figure 6) `interim.md`, `interim.png` (where"
+        " played).",
     ]
     return "\n".join(lines) + "\n"
 
@@ -266,10 +327,21 @@ def main(argv=None):
         help="opponent library slots (default: every checkpoint)",
     )
     ap.add_argument(
+        "--field",
+        nargs="+",
+        default=[],
+        metavar="METHOD",
+        help="methods of --out that --methods are compared against instead of among "
+        "themselves (paper 5.3); tables in <out>/vs-field",
+    )
+    ap.add_argument(
         "--interim-games", type=int, default=None, help="games per pair at interim marks"
     )
     ap.add_argument(
-        "--interim-marks", type=int, default=None, help="at most this many interim marks, spread"
+        "--interim-marks",
+        type=int,
+        default=None,
+        help="at most this many interim marks, spread (0: no interim round robins)",
     )
     ap.add_argument(
         "--learner", default="ppo", choices=("ppo", "sac", "paper"), help="every method's"
@@ -288,6 +360,11 @@ def main(argv=None):
         "compiling and checkpoint writes then overlap another's training; each process "
         "takes 0.9/jobs of the accelerator's memory)",
     )
+    ap.add_argument(
+        "--train-only",
+        action="store_true",
+        help="train (or resume) the methods and stop before the round robin",
+    )
     ap.add_argument("--out", default=None, help="default: runs/reproduce-<env>")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -295,9 +372,19 @@ def main(argv=None):
     args.steps = args.steps or PAPER_BUDGET.get(args.env, 7_000_000)
     if args.jobs < 1:
         ap.error(f"--jobs must be >= 1, got {args.jobs}")
+    if args.interim_marks is not None and args.interim_marks < 0:
+        ap.error(f"--interim-marks must be >= 0, got {args.interim_marks}")
     out = Path(args.out or f"runs/reproduce-{args.env}")
     out.mkdir(parents=True, exist_ok=True)
     methods = list(args.methods) + (list(ABLATIONS) if args.ablations else [])
+    if both := sorted(set(methods) & set(args.field)):
+        ap.error(f"{both} given both as --methods and as --field")
+    field = list(args.field)
+    for m in field:
+        if not (out / m / AGENT).is_file():
+            ap.error(f"--field {m}: {out / m} has no trained agent ({AGENT}); train it first")
+    rr_out = out / "vs-field" if field else out
+    rr_out.mkdir(exist_ok=True)
 
     t_start = time.perf_counter()
 
@@ -308,6 +395,7 @@ def main(argv=None):
     # call's part): where a reproduction's time goes besides training.
     wall = {}
     seconds = {}
+
     def train_one(algo):
         t0 = time.perf_counter()
         seconds[algo] = train_method(args, algo, out / algo, log)
@@ -319,28 +407,43 @@ def main(argv=None):
             done.result()  # a failed method's SystemExit stops the command here
     wall = {k: wall[k] for k in (f"{a}_process" for a in methods)}  # methods' order
     wall["training"] = time.perf_counter() - t0
+    if args.train_only:
+        log(f"trained {', '.join(methods)} into {out}; --train-only: no round robin")
+        print(
+            json.dumps({f"reproduce_{args.env}_wall_{k}_s": round(v, 1) for k, v in wall.items()})
+        )
+        return
     t0 = time.perf_counter()
     rr = tournament.round_robin(
-        [(m, out / m) for m in methods], games=args.games, include_scripted=True, log=log
+        [(m, out / m) for m in field + methods],
+        games=args.games,
+        include_scripted=True,
+        challengers=methods if field else (),
+        log=log,
     )
-    output.write_results(rr, out)
+    output.write_results(rr, rr_out)
     wall["round_robin"] = time.perf_counter() - t0
     # Interim round robins at every snapshot mark (paper 4.3, Figure 6).
-    marks = tournament.common_marks(rr.runs)
+    marks = tournament.common_marks(rr.runs) if args.interim_marks != 0 else []
     if args.interim_marks is not None and len(marks) > args.interim_marks:
         pick = np.linspace(0, len(marks) - 1, args.interim_marks).round().astype(int)
         marks = [marks[i] for i in sorted(set(pick))]
     t0 = time.perf_counter()
     rrs = tournament.interim_round_robins(
-        rr.runs, games=args.interim_games or args.games, marks=marks, log=log
+        rr.runs,
+        games=args.interim_games or args.games,
+        marks=marks,
+        challengers=rr.challengers,
+        log=log,
     )
-    final_mark = min(r.config.num_epochs * r.config.steps_per_epoch for r in rr.runs)
-    output.write_interim(interim_rows(rrs, rr, final_mark), args.env, out)
+    if rrs:
+        final_mark = min(r.config.num_epochs * r.config.steps_per_epoch for r in rr.runs)
+        output.write_interim(interim_rows(rrs, rr, final_mark), args.env, rr_out)
     wall["interim"] = time.perf_counter() - t0
     wall["total"] = time.perf_counter() - t_start
     log("wall s of this call: " + ", ".join(f"{k} {v:.0f}" for k, v in wall.items()))
-    text = report(args, rr, seconds, stats.read_agent_rows(out / "agents.csv"))
-    (out / "report.md").write_text(text)
+    text = report(args, rr, seconds, stats.read_agent_rows(rr_out / "agents.csv"))
+    (rr_out / "report.md").write_text(text)
     print(text)
     flat = {}
     for m in rr.trained:

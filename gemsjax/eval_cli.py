@@ -99,6 +99,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="also play a round robin at every interim mark all runs have a snapshot of "
         "(--snapshot-every; paper 4.3) and write interim.csv/.md/.png (Figure 6)",
     )
+    p.add_argument(
+        "--challengers",
+        nargs="+",
+        default=[],
+        metavar="LABEL",
+        help="runs (by label) that play only the others and the references, not each "
+        "other: ablations against trained baselines (paper 5.3)",
+    )
     p.add_argument("--quiet", action="store_true", help="print only the table and the files")
     return p
 
@@ -159,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
             deterministic=not args.stochastic,
             include_scripted=args.include_scripted,
             self_matches=not args.no_self_matches,
+            challengers=args.challengers,
             max_games_per_call=args.max_games_per_call or tournament.DEFAULT_MAX_GAMES_PER_CALL,
             log=log,
         )
@@ -172,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
                 games=args.games,
                 seed=args.seed,
                 include_scripted=args.include_scripted,
+                challengers=args.challengers,
                 log=log,
             )
             if not rrs:

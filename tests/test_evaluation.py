@@ -2,6 +2,7 @@
 evaluation.play, W:T:L bookkeeping, mirror symmetry, side balance, reference
 players, the tables and plots, `train.py eval`, and matplotlib kept to the plots."""
 
+import importlib.util
 import json
 import shutil
 import subprocess
@@ -130,6 +131,34 @@ def test_mirrored_pairs_are_played_once_and_equal_playing_both(rr):
     n = sum(1 for a in range(A) for b in range(A) if a <= b or {a, b} & set(noisy))
     assert n == A * (A + 1) // 2 + A - 1  # one random player
     assert lines[-1] == f"played {n}/{n} pairs x {GAMES} games"
+
+
+def test_challengers_play_only_the_field(rr):
+    # selfplay challenges the field (gems, fsp): its agents play the field's and the
+    # references in both orders, nothing else is played, and each game played is
+    # the full round robin's (same agents' order, same scenarios).
+    cr = tournament.round_robin(
+        rr.runs, games=GAMES, include_scripted=True, challengers=["selfplay"]
+    )
+    assert [a.name for a in cr.agents] == [a.name for a in rr.agents]
+    challenger = np.array([a.method == "selfplay" for a in cr.agents])
+    np.testing.assert_array_equal(cr.played, challenger[:, None] != challenger[None, :])
+    np.testing.assert_array_equal(cr.outcome[cr.played], rr.outcome[cr.played])
+    np.testing.assert_array_equal(cr.ego_return[cr.played], rr.ego_return[cr.played])
+    assert not cr.outcome[~cr.played].any()
+    # The challenger's figures against others are its figures against the field.
+    m = cr.methods.index("selfplay")
+    field = [cr.methods.index(f) for f in ("gems", "fsp")]
+    assert cr.overall["selfplay"]["vs_others"]["win"] == pytest.approx(
+        np.mean([cr.pair["win"][m, j] for j in field])
+    )
+    assert np.isnan(cr.pair["win"][m, m])
+    assert cr.to_dict()["challengers"] == ["selfplay"]
+    assert "Challengers selfplay played only" in report.markdown_report(cr)
+    with pytest.raises(ckpt.RunError, match="not among the runs' labels"):
+        tournament.round_robin(rr.runs, games=GAMES, challengers=["psro"])
+    with pytest.raises(ckpt.RunError, match="no field"):
+        tournament.round_robin(rr.runs, games=GAMES, challengers=["gems", "fsp", "selfplay"])
 
 
 def test_win_tie_loss_add_up(rr):
@@ -288,6 +317,7 @@ def test_cli_errors(runs, tmp_path, capsys):
     fails([runs[0], other], "runs of one game")
     fails([other], "has neither agent.msgpack nor checkpoint.msgpack")
     fails([runs[0], "--games", "5"], "--games must be even")
+    fails([runs[0], runs[1], "--challengers", "psro"], "not among the runs' labels")
 
 
 def test_only_the_plots_load_matplotlib():
@@ -301,3 +331,33 @@ def test_only_the_plots_load_matplotlib():
     )
     root = Path(__file__).resolve().parents[1]  # this checkout's gemsjax, not an install
     subprocess.run([sys.executable, "-c", code], check=True, timeout=300, cwd=root)
+
+
+def _reproduce_module():
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "reproduce.py"
+    spec = importlib.util.spec_from_file_location("reproduce", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_reproduce_plays_challengers_against_a_trained_field(runs, tmp_path, capsys):
+    out = tmp_path / "study"
+    out.mkdir()
+    for path in runs:
+        shutil.copytree(path, out / path.name)
+    reproduce = _reproduce_module()
+    common = ["--env", "pong", "--steps", "4800", "--seeds", "2", "--games", "4"]
+    common += ["--interim-marks", "0", "--out", str(out)]
+    reproduce.main(["--methods", "selfplay", "--field", "gems", "fsp", *common])
+    flat = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert "selfplay_pong_4k_s2_rr_win_pct" in flat
+    text = (out / "vs-field" / "report.md").read_text()
+    assert "against the field (GEMS, FSP) for selfplay" in text
+    assert not (out / "report.md").exists() and not (out / "vs-field" / "interim.csv").exists()
+    results = json.loads((out / "vs-field" / "results.json").read_text())
+    assert results["challengers"] == ["selfplay"]
+    (out / "fsp" / "agent.msgpack").unlink()
+    with pytest.raises(SystemExit):
+        reproduce.main(["--methods", "selfplay", "--field", "gems", "fsp", *common])
+    assert "--field fsp" in capsys.readouterr().err

@@ -114,6 +114,12 @@ def markdown_report(rr: RoundRobin) -> str:
         "Percentages are the row method's; ± is the standard deviation over seed pairs "
         "(Tables 1 and 3: over the method's seeds).",
     ]
+    if rr.challengers:
+        lines.append(
+            f"Challengers {', '.join(rr.challengers)} played only the other runs and the "
+            "references (both orders), not each other: their figures against others are "
+            "against that field, the field's against the challengers."
+        )
     if unfinished:
         lines.append(f"Unfinished runs (last checkpoint used): {', '.join(unfinished)}.")
     for title, rows in (

@@ -21,6 +21,14 @@ gathered from the stack), every pair playing all its games; chunks hold at most
 Scripted, random and zero-action reference players (``include_scripted``) ride in
 the same call: a per-pair kind selects the actor's, the scripted, the random or the
 zero action.
+
+Challengers. ``challengers`` names runs that are compared against the others (the
+field) and not among themselves, as the paper's ablation study compares "ablated
+models against fully trained baselines" (5.3): only pairs of one challenger agent
+and one field or reference agent are played, in both orders. A challenger's
+"vs others" figures are then over the field's methods, and a field method's over
+the challengers. The field's games among themselves are those of an ordinary
+round robin of the field (same ``games`` and ``seed``, same scenarios).
 """
 
 from __future__ import annotations
@@ -156,6 +164,7 @@ class RoundRobin:
     played: np.ndarray  # [A, A] bool
     seconds: float = 0.0
     pairs_played: int = 0  # ordered pairs whose games were played (the rest mirrored)
+    challengers: list[str] = dataclasses.field(default_factory=list)  # played only the field
     pair: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # [M, M] tables
     overall: dict[str, dict[str, dict[str, float]]] = dataclasses.field(default_factory=dict)
 
@@ -202,6 +211,7 @@ class RoundRobin:
             "self_matches": self.self_matches,
             "seconds": self.seconds,
             "pairs_played": self.pairs_played,
+            "challengers": self.challengers,
             "runs": [
                 {
                     "label": r.label,
@@ -241,6 +251,7 @@ def round_robin(
     include_scripted: bool = False,
     self_matches: bool = True,
     mirror: bool = True,
+    challengers: Sequence[str] = (),
     max_games_per_call: int = DEFAULT_MAX_GAMES_PER_CALL,
     log: Callable[[str], None] | None = None,
 ) -> RoundRobin:
@@ -251,7 +262,9 @@ def round_robin(
     and a zero-action player as reference agents. ``self_matches``: also play each agent against
     itself (a method's diagonal entry then exists even with one seed). ``mirror``:
     where the mirrored games are the same games (module docstring), play them once
-    (False: play every ordered pair, for a check)."""
+    (False: play every ordered pair, for a check). ``challengers``: labels of runs
+    that play only the others and the references, not each other or themselves
+    (module docstring)."""
     if max_games_per_call < 1:
         raise ValueError(f"max_games_per_call must be >= 1, got {max_games_per_call}")
     if not runs:
@@ -264,6 +277,12 @@ def round_robin(
         check_unique([r.label for r in runs], [r.path for r in runs])
     else:
         runs = load_runs([r if not isinstance(r, Run) else (r.label, r.path) for r in runs])
+    challengers = list(challengers)
+    labels = [r.label for r in runs]
+    if unknown := [c for c in challengers if c not in labels]:
+        raise ckpt.RunError(f"challengers {unknown} are not among the runs' labels {labels}")
+    if challengers and set(labels) <= set(challengers):
+        raise ckpt.RunError("every run is a challenger: there is no field to play against")
     env_name, env_options = runs[0].env, runs[0].env_options
     env = make_env(runs[0].config)
     spec = env.spec
@@ -296,7 +315,14 @@ def round_robin(
             reference.append(label)
     stack = [jax.tree.map(lambda *x: jnp.concatenate(x), *group) for group in stacks]
     A = len(agents)
-    pairs = [(a, b) for a in range(A) for b in range(A) if a != b or self_matches]
+    challenging = [agent.method in challengers for agent in agents]
+
+    def plays(a: int, b: int) -> bool:
+        if challengers:
+            return challenging[a] != challenging[b]
+        return a != b or self_matches
+
+    pairs = [(a, b) for a in range(A) for b in range(A) if plays(a, b)]
     if not pairs:
         raise ckpt.RunError("nothing to play: one agent and no self matches")
 
@@ -369,6 +395,7 @@ def round_robin(
         played=played,
         seconds=seconds,
         pairs_played=sum(len(p) for p in by_groups.values()),
+        challengers=challengers,
     )
     rr.pair, rr.overall = summarize(rr)
     return rr
@@ -446,6 +473,7 @@ def interim_round_robins(
     seed: int = 0,
     include_scripted: bool = True,
     marks: Sequence[int] | None = None,
+    challengers: Sequence[str] = (),
     log: Callable[[str], None] | None = None,
 ) -> dict[int, RoundRobin]:
     """A round robin at each interim mark that every run has a snapshot of
@@ -461,7 +489,13 @@ def interim_round_robins(
             params, steps = load_snapshot_stack(r.path, mark, r.config)
             params = jax.tree.map(jnp.asarray, params)
             at_mark.append(dataclasses.replace(r, params=params, source=f"snapshot@{steps}"))
-        out[mark] = round_robin(at_mark, games=games, seed=seed, include_scripted=include_scripted)
+        out[mark] = round_robin(
+            at_mark,
+            games=games,
+            seed=seed,
+            include_scripted=include_scripted,
+            challengers=challengers,
+        )
         if log:
             wins = ", ".join(
                 f"{m} {out[mark].overall[m]['vs_others']['win']:.0f}%" for m in out[mark].trained
