@@ -6,6 +6,7 @@
 #   benchmarks/gpu_suite.sh batches    # GEMS Volley/SimpleAdversary 1024x16, ant_sumo 300x8
 #   benchmarks/gpu_suite.sh pong1      # one seed of GEMS Pong at 7e6, the defaults (700 generations)
 #   benchmarks/gpu_suite.sh pong1w     # the same with whole-episode epochs (117 generations)
+#   benchmarks/gpu_suite.sh pong1c     # the defaults in chunks of 35 generations, not 5
 #   benchmarks/gpu_suite.sh pong1u     # the defaults with --scan-unroll 4
 #   benchmarks/gpu_suite.sh pong1g     # the defaults with while loops in CUDA graphs
 #   benchmarks/gpu_suite.sh sac        # GEMS+SAC against SAC's updates alone and the anchor
@@ -48,6 +49,9 @@ pong1() {
 
 part_pong1() { pong1 --out "$out/pong1"; }
 part_pong1w() { pong1 --epoch-steps 0 --epochs-per-chunk 20 --out "$out/pong1-whole"; }
+# The defaults in 20 chunks of 35 generations, not 140 of 5: what the host's work
+# between chunks (progress, checkpoint, library entries) costs at 700 generations.
+part_pong1c() { pong1 --epochs-per-chunk 35 --out "$out/pong1-chunk35"; }
 
 # The same run with the rollout and PPO scans unrolled 4 iterations a loop trip
 # (--scan-unroll: the same computation, fewer loop trips).
@@ -127,7 +131,7 @@ mkdir -p "$out"
 rc=0
 for part in "$@"; do
   if ! declare -F "part_$part" >/dev/null; then
-    echo "unknown part: $part (acm, batches, pong1, pong1w, pong1u, pong1g, sac, sacrr, pong6, pool20, pool20m50, pool20ring)" >&2
+    echo "unknown part: $part (acm, batches, pong1, pong1w, pong1c, pong1u, pong1g, sac, sacrr, pong6, pool20, pool20m50, pool20ring)" >&2
     exit 2
   fi
   echo "== $part ($(date -u +%H:%M:%S), $cores cores)"
