@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import subprocess
 import sys
 import time
@@ -254,7 +255,7 @@ def report(args, rr, train_seconds: dict[str, float], agent_rows: list[dict]) ->
         "",
         f"{args.seeds} seed(s) per method, {args.steps:,} trained env steps per seed, "
         f"round robin over {args.games} games per pair (sides balanced, deterministic "
-        "policies). Command: `python benchmarks/reproduce.py " + " ".join(args.argv) + "`.",
+        "policies). Command: `python benchmarks/reproduce.py " + shlex.join(args.argv) + "`.",
         "",
         f"Mean Win:Tie:Lose % and return against {against} (the paper's Table 1 and"
         " Tables 2-3 layouts); ± is the standard deviation over a method's seeds; the"
@@ -285,8 +286,8 @@ def report(args, rr, train_seconds: dict[str, float], agent_rows: list[dict]) ->
         lines += ["| vs | GEMS win % | GEMS loss % |", "|---|---|---|"]
         gi = rr.methods.index("gems")
         for j, m in enumerate(rr.methods):
-            if m == "gems" or m in rr.reference:
-                continue
+            if m == "gems" or m in rr.reference or np.isnan(rr.pair["win"][gi, j]):
+                continue  # a reference, or a field method a field GEMS did not play
             lines.append(
                 f"| {LABELS.get(m, m)} | {rr.pair['win'][gi, j]:.0f} | "
                 f"{rr.pair['loss'][gi, j]:.0f} |"
@@ -406,6 +407,7 @@ def main(argv=None):
         for done in [pool.submit(train_one, algo) for algo in methods]:
             done.result()  # a failed method's SystemExit stops the command here
     wall = {k: wall[k] for k in (f"{a}_process" for a in methods)}  # methods' order
+    seconds.update({m: training_seconds(out / m) for m in field})
     wall["training"] = time.perf_counter() - t0
     if args.train_only:
         log(f"trained {', '.join(methods)} into {out}; --train-only: no round robin")
