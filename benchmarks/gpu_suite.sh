@@ -49,8 +49,8 @@ pong1() {
 
 part_pong1() { pong1 --out "$out/pong1"; }
 part_pong1w() { pong1 --epoch-steps 0 --epochs-per-chunk 20 --out "$out/pong1-whole"; }
-# The defaults in 20 chunks of 35 generations, not 140 of 5: what the host's work
-# between chunks (progress, checkpoint, library entries) costs at 700 generations.
+# The defaults in 20 compiled calls of 35 generations, not 140 of 5: what the
+# calls' dispatch and metrics transfers cost at 700 generations.
 part_pong1c() { pong1 --epochs-per-chunk 35 --out "$out/pong1-chunk35"; }
 
 # The same run with the rollout and PPO scans unrolled 4 iterations a loop trip

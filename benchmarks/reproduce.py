@@ -22,7 +22,9 @@ the reference players, not each other, and the tables go to ``<out>/vs-field``,
 leaving the field's own round robin in ``--out``.
 
 Resumable: a method whose run folder has its final agent is not trained again; one
-with a checkpoint continues from it; the round robin is replayed at the end. Each
+with a checkpoint continues from it; the round robins keep every pair they play in
+``<out>/pair-cache`` (``<out>/vs-field/pair-cache`` with ``--field``), so a call
+stopped during one resumes it, and adding a method plays only its pairs. Each
 method trains in a process of its own (``gemsjax train``), ``--jobs`` of them at
 once (their lines prefixed by the method); one the watchdog stops (a stalled
 call, exit code 75) is resumed once. Progress lines carry the seconds since the
@@ -362,6 +364,14 @@ def main(argv=None):
         "takes 0.9/jobs of the accelerator's memory)",
     )
     ap.add_argument(
+        "--max-games-per-call",
+        type=int,
+        default=tournament.DEFAULT_MAX_GAMES_PER_CALL,
+        help="most games in one compiled round-robin call: the pairs of a call are "
+        "cached when it returns, so smaller calls resume a stopped round robin closer "
+        "to where it stopped",
+    )
+    ap.add_argument(
         "--train-only",
         action="store_true",
         help="train (or resume) the methods and stop before the round robin",
@@ -373,6 +383,8 @@ def main(argv=None):
     args.steps = args.steps or PAPER_BUDGET.get(args.env, 7_000_000)
     if args.jobs < 1:
         ap.error(f"--jobs must be >= 1, got {args.jobs}")
+    if args.max_games_per_call < 1:
+        ap.error(f"--max-games-per-call must be >= 1, got {args.max_games_per_call}")
     if args.interim_marks is not None and args.interim_marks < 0:
         ap.error(f"--interim-marks must be >= 0, got {args.interim_marks}")
     out = Path(args.out or f"runs/reproduce-{args.env}")
@@ -421,6 +433,8 @@ def main(argv=None):
         games=args.games,
         include_scripted=True,
         challengers=methods if field else (),
+        cache=rr_out / "pair-cache",
+        max_games_per_call=args.max_games_per_call,
         log=log,
     )
     output.write_results(rr, rr_out)
@@ -436,6 +450,7 @@ def main(argv=None):
         games=args.interim_games or args.games,
         marks=marks,
         challengers=rr.challengers,
+        cache=rr_out / "pair-cache",
         log=log,
     )
     if rrs:

@@ -107,6 +107,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="runs (by label) that play only the others and the references, not each "
         "other: ablations against trained baselines (paper 5.3)",
     )
+    p.add_argument(
+        "--cache",
+        metavar="DIR",
+        help="keep every pair's games in DIR and load the pairs found there: a stopped "
+        "round robin resumes, and adding runs plays only their pairs",
+    )
     p.add_argument("--quiet", action="store_true", help="print only the table and the files")
     return p
 
@@ -168,6 +174,7 @@ def main(argv: list[str] | None = None) -> int:
             include_scripted=args.include_scripted,
             self_matches=not args.no_self_matches,
             challengers=args.challengers,
+            cache=args.cache,
             max_games_per_call=args.max_games_per_call or tournament.DEFAULT_MAX_GAMES_PER_CALL,
             log=log,
         )
@@ -182,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
                 seed=args.seed,
                 include_scripted=args.include_scripted,
                 challengers=args.challengers,
+                cache=args.cache,
                 log=log,
             )
             if not rrs:

@@ -357,7 +357,44 @@ def test_reproduce_plays_challengers_against_a_trained_field(runs, tmp_path, cap
     assert not (out / "report.md").exists() and not (out / "vs-field" / "interim.csv").exists()
     results = json.loads((out / "vs-field" / "results.json").read_text())
     assert results["challengers"] == ["selfplay"]
+    # A second call loads every pair from the study's pair cache and plays none.
+    reproduce.main(["--methods", "selfplay", "--field", "gems", "fsp", *common])
+    printed = capsys.readouterr().out
+    assert f"loaded {results['pairs_played']} pairs from the pair cache" in printed
+    assert json.loads((out / "vs-field" / "results.json").read_text())["pairs_played"] == 0
     (out / "fsp" / "agent.msgpack").unlink()
     with pytest.raises(SystemExit):
         reproduce.main(["--methods", "selfplay", "--field", "gems", "fsp", *common])
     assert "--field fsp" in capsys.readouterr().err
+
+
+def test_the_pair_cache_resumes_and_extends_a_round_robin(rr, runs, tmp_path):
+    cache = tmp_path / "pairs"
+    # Two runs first, then all three with the same cache: only the pairs with the
+    # third run's agents are played, and every game equals the uncached round robin's.
+    lines = []
+    first = tournament.round_robin(rr.runs[:2], games=GAMES, include_scripted=True, cache=cache)
+    assert first.pairs_cached == 0 and len(list(cache.glob("*.npz"))) == first.pairs_played
+    full = tournament.round_robin(
+        rr.runs, games=GAMES, include_scripted=True, cache=cache, log=lines.append
+    )
+    np.testing.assert_array_equal(full.outcome, rr.outcome)
+    np.testing.assert_array_equal(full.ego_return, rr.ego_return)
+    np.testing.assert_array_equal(full.played, rr.played)
+    assert full.pairs_cached == first.pairs_played
+    assert full.pairs_cached + full.pairs_played == rr.pairs_played
+    assert any(f"loaded {first.pairs_played} pairs" in line for line in lines)
+    # Everything is cached now; other games (another seed) are not.
+    again = tournament.round_robin(rr.runs, games=GAMES, include_scripted=True, cache=cache)
+    assert (again.pairs_played, again.pairs_cached) == (0, rr.pairs_played)
+    np.testing.assert_array_equal(again.outcome, rr.outcome)
+    files = sorted(cache.glob("*.npz"))
+    other = tournament.round_robin(
+        rr.runs[:1], games=GAMES, seed=1, include_scripted=True, cache=cache
+    )
+    assert other.pairs_cached == 0
+    # A damaged file is played again, not trusted.
+    files[0].write_bytes(b"not a pair")
+    healed = tournament.round_robin(rr.runs, games=GAMES, include_scripted=True, cache=cache)
+    assert healed.pairs_played == 1
+    np.testing.assert_array_equal(healed.outcome, rr.outcome)

@@ -29,12 +29,23 @@ and one field or reference agent are played, in both orders. A challenger's
 "vs others" figures are then over the field's methods, and a field method's over
 the challengers. The field's games among themselves are those of an ordinary
 round robin of the field (same ``games`` and ``seed``, same scenarios).
+
+The pair cache. With ``cache`` (a folder), every pair's games are written there
+as they are played, one small file a pair named by a digest of what decides its
+games (the game and its options, ``games``, ``seed``, ``deterministic``, which
+side of the scenarios the pair plays, and each player: a trained actor by its
+network and parameters, a reference by its kind). A later round robin with the
+same cache loads those pairs instead of playing them: a killed round robin
+resumes where it stopped, and one that adds runs to a finished study plays only
+the new runs' pairs.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
+import io
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -58,6 +69,8 @@ player whose controls are all 0 (the zero-action ant; the No-OP of 5.3)."""
 REFERENCES = {"scripted": SCRIPTED, "random": RANDOM, "zero": ZERO}
 """Labels of the reference agents that ``include_scripted`` adds."""
 DEFAULT_MAX_GAMES_PER_CALL = 65_536
+CACHE_VERSION = 1
+"""Part of every cached pair's digest: raised when the games a pair plays change."""
 
 
 # -- the round robin -------------------------------------------------------------
@@ -164,6 +177,7 @@ class RoundRobin:
     played: np.ndarray  # [A, A] bool
     seconds: float = 0.0
     pairs_played: int = 0  # ordered pairs whose games were played (the rest mirrored)
+    pairs_cached: int = 0  # ordered pairs loaded from the pair cache, not played
     challengers: list[str] = dataclasses.field(default_factory=list)  # played only the field
     pair: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # [M, M] tables
     overall: dict[str, dict[str, dict[str, float]]] = dataclasses.field(default_factory=dict)
@@ -211,6 +225,7 @@ class RoundRobin:
             "self_matches": self.self_matches,
             "seconds": self.seconds,
             "pairs_played": self.pairs_played,
+            "pairs_cached": self.pairs_cached,
             "challengers": self.challengers,
             "runs": [
                 {
@@ -252,6 +267,7 @@ def round_robin(
     self_matches: bool = True,
     mirror: bool = True,
     challengers: Sequence[str] = (),
+    cache: str | Path | None = None,
     max_games_per_call: int = DEFAULT_MAX_GAMES_PER_CALL,
     log: Callable[[str], None] | None = None,
 ) -> RoundRobin:
@@ -263,8 +279,9 @@ def round_robin(
     itself (a method's diagonal entry then exists even with one seed). ``mirror``:
     where the mirrored games are the same games (module docstring), play them once
     (False: play every ordered pair, for a check). ``challengers``: labels of runs
-    that play only the others and the references, not each other or themselves
-    (module docstring)."""
+    that play only the others and the references, not each other or themselves;
+    ``cache``: a folder of played pairs to load from and write to (module
+    docstring)."""
     if max_games_per_call < 1:
         raise ValueError(f"max_games_per_call must be >= 1, got {max_games_per_call}")
     if not runs:
@@ -316,6 +333,7 @@ def round_robin(
     stack = [jax.tree.map(lambda *x: jnp.concatenate(x), *group) for group in stacks]
     A = len(agents)
     challenging = [agent.method in challengers for agent in agents]
+    self_matches = self_matches and not challengers  # a challenger plays only the field
 
     def plays(a: int, b: int) -> bool:
         if challengers:
@@ -338,10 +356,26 @@ def round_robin(
     played = np.zeros((A, A), bool)
     per_call = max(1, max_games_per_call // games)
     t0 = time.perf_counter()
+    pair_file = None
+    if cache is not None:
+        cache = Path(cache)
+        cache.mkdir(parents=True, exist_ok=True)
+        pair_file = _pair_files(
+            cache, env_name, env_options, games, seed, deterministic, agents, archs, stack
+        )
+    cached = 0
     by_groups: dict[tuple[int, int], list[tuple[int, int]]] = {}
     for a, b in pairs:
-        if not mirrored(a, b):
-            by_groups.setdefault((agents[a].group, agents[b].group), []).append((a, b))
+        if mirrored(a, b):
+            continue
+        if pair_file is not None and (loaded := _load_pair(pair_file(a, b))) is not None:
+            outcome[a, b], ego_return[a, b], opp_return[a, b] = loaded
+            played[a, b] = True
+            cached += 1
+            continue
+        by_groups.setdefault((agents[a].group, agents[b].group), []).append((a, b))
+    if log and cached:
+        log(f"loaded {cached} pairs from the pair cache {cache}")
     psi_j, psi_mj = jnp.asarray(psi), jnp.asarray(psi_m)
     for (g_e, g_o), group_pairs in by_groups.items():
         fn = _match_fn(env_name, env_options, archs[g_e], archs[g_o], deterministic)
@@ -369,6 +403,9 @@ def round_robin(
             ego_return[ea[:n], ob[:n]] = ret[:n]
             opp_return[ea[:n], ob[:n]] = np.asarray(res.opp_return)[:n]
             played[ea[:n], ob[:n]] = True
+            if pair_file is not None:
+                for a, b in chunk:
+                    _save_pair(pair_file(a, b), outcome[a, b], ego_return[a, b], opp_return[a, b])
             if log:
                 log(f"played {start + n}/{len(group_pairs)} pairs x {games} games")
     for a, b in pairs:
@@ -395,10 +432,48 @@ def round_robin(
         played=played,
         seconds=seconds,
         pairs_played=sum(len(p) for p in by_groups.values()),
+        pairs_cached=cached,
         challengers=challengers,
     )
     rr.pair, rr.overall = summarize(rr)
     return rr
+
+
+def _pair_files(cache, env_name, env_options, games, seed, deterministic, agents, archs, stack):
+    """``(a, b) -> path`` of the pair's file in ``cache`` (module docstring)."""
+    context = repr((CACHE_VERSION, env_name, env_options, games, seed, deterministic))
+    ids = []
+    for ag in agents:
+        h = hashlib.sha256(context.encode())
+        if ag.kind == ACTOR:
+            h.update(repr(archs[ag.group]).encode())
+            for leaf in jax.tree.leaves(stack[ag.group]):
+                h.update(np.ascontiguousarray(np.asarray(leaf[ag.member])).tobytes())
+        else:
+            h.update(f"reference {ag.kind}".encode())
+        ids.append(h.hexdigest())
+
+    def path(a: int, b: int) -> Path:
+        flip = "m" if a > b else "p"  # the mirrored scenarios or the plain ones
+        name = hashlib.sha256(f"{ids[a]} {ids[b]} {flip}".encode()).hexdigest()[:32]
+        return cache / f"{name}.npz"
+
+    return path
+
+
+def _load_pair(path: Path):
+    """``(outcome, ego_return, opp_return)`` of a cached pair, or None."""
+    try:
+        with np.load(path) as z:
+            return z["outcome"], z["ego_return"], z["opp_return"]
+    except (OSError, KeyError, ValueError):  # absent, or unreadable: play it again
+        return None
+
+
+def _save_pair(path: Path, outcome, ego_return, opp_return) -> None:
+    buf = io.BytesIO()
+    np.savez(buf, outcome=outcome, ego_return=ego_return, opp_return=opp_return)
+    ckpt.atomic_write(path, buf.getvalue())
 
 
 # -- statistics ------------------------------------------------------------------
@@ -474,6 +549,7 @@ def interim_round_robins(
     include_scripted: bool = True,
     marks: Sequence[int] | None = None,
     challengers: Sequence[str] = (),
+    cache: str | Path | None = None,
     log: Callable[[str], None] | None = None,
 ) -> dict[int, RoundRobin]:
     """A round robin at each interim mark that every run has a snapshot of
@@ -495,6 +571,7 @@ def interim_round_robins(
             seed=seed,
             include_scripted=include_scripted,
             challengers=challengers,
+            cache=cache,
         )
         if log:
             wins = ", ".join(
