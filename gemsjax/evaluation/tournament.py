@@ -37,7 +37,8 @@ side of the scenarios the pair plays, and each player: a trained actor by its
 network and parameters, a reference by its kind). A later round robin with the
 same cache loads those pairs instead of playing them: a killed round robin
 resumes where it stopped, and one that adds runs to a finished study plays only
-the new runs' pairs.
+the new runs' pairs. The digest does not see the games' code: a cache belongs to
+one version of the games (``CACHE_VERSION``); delete it after changing a game.
 """
 
 from __future__ import annotations
