@@ -373,8 +373,11 @@ def test_the_pair_cache_resumes_and_extends_a_round_robin(rr, runs, tmp_path):
     # Two runs first, then all three with the same cache: only the pairs with the
     # third run's agents are played, and every game equals the uncached round robin's.
     lines = []
-    first = tournament.round_robin(rr.runs[:2], games=GAMES, include_scripted=True, cache=cache)
-    assert first.pairs_cached == 0 and len(list(cache.glob("*.npz"))) == first.pairs_played
+    first = tournament.round_robin(
+        rr.runs[:2], games=GAMES, include_scripted=True, cache=cache, max_games_per_call=5 * GAMES
+    )
+    assert first.pairs_cached == 0  # one file per call of at most 5 pairs
+    assert len(list(cache.glob("*.npz"))) == -(-first.pairs_played // 5)
     full = tournament.round_robin(
         rr.runs, games=GAMES, include_scripted=True, cache=cache, log=lines.append
     )
@@ -393,8 +396,10 @@ def test_the_pair_cache_resumes_and_extends_a_round_robin(rr, runs, tmp_path):
         rr.runs[:1], games=GAMES, seed=1, include_scripted=True, cache=cache
     )
     assert other.pairs_cached == 0
-    # A damaged file is played again, not trusted.
+    # A damaged file's pairs are played again, not trusted.
+    with np.load(files[0]) as z:
+        lost = z["keys"].size
     files[0].write_bytes(b"not a pair")
     healed = tournament.round_robin(rr.runs, games=GAMES, include_scripted=True, cache=cache)
-    assert healed.pairs_played == 1
+    assert healed.pairs_played == lost
     np.testing.assert_array_equal(healed.outcome, rr.outcome)

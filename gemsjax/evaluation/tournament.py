@@ -31,8 +31,8 @@ the challengers. The field's games among themselves are those of an ordinary
 round robin of the field (same ``games`` and ``seed``, same scenarios).
 
 The pair cache. With ``cache`` (a folder), every pair's games are written there
-as they are played, one small file a pair named by a digest of what decides its
-games (the game and its options, ``games``, ``seed``, ``deterministic``, which
+as they are played, one file per compiled call, each pair under a digest of what
+decides its games (the game and its options, ``games``, ``seed``, ``deterministic``, which
 side of the scenarios the pair plays, and each player: a trained actor by its
 network and parameters, a reference by its kind). A later round robin with the
 same cache loads those pairs instead of playing them: a killed round robin
@@ -357,19 +357,20 @@ def round_robin(
     played = np.zeros((A, A), bool)
     per_call = max(1, max_games_per_call // games)
     t0 = time.perf_counter()
-    pair_file = None
+    pair_key, stored = None, {}
     if cache is not None:
         cache = Path(cache)
         cache.mkdir(parents=True, exist_ok=True)
-        pair_file = _pair_files(
-            cache, env_name, env_options, games, seed, deterministic, agents, archs, stack
+        pair_key = _pair_keys(
+            env_name, env_options, games, seed, deterministic, agents, archs, stack
         )
+        stored = _load_cache(cache)
     cached = 0
     by_groups: dict[tuple[int, int], list[tuple[int, int]]] = {}
     for a, b in pairs:
         if mirrored(a, b):
             continue
-        if pair_file is not None and (loaded := _load_pair(pair_file(a, b))) is not None:
+        if pair_key is not None and (loaded := stored.get(pair_key(a, b))) is not None:
             outcome[a, b], ego_return[a, b], opp_return[a, b] = loaded
             played[a, b] = True
             cached += 1
@@ -404,9 +405,16 @@ def round_robin(
             ego_return[ea[:n], ob[:n]] = ret[:n]
             opp_return[ea[:n], ob[:n]] = np.asarray(res.opp_return)[:n]
             played[ea[:n], ob[:n]] = True
-            if pair_file is not None:
-                for a, b in chunk:
-                    _save_pair(pair_file(a, b), outcome[a, b], ego_return[a, b], opp_return[a, b])
+            if pair_key is not None:
+                _save_pairs(
+                    cache,
+                    [pair_key(a, b) for a, b in chunk],
+                    outcome,
+                    ego_return,
+                    opp_return,
+                    ea[:n],
+                    ob[:n],
+                )
             if log:
                 log(f"played {start + n}/{len(group_pairs)} pairs x {games} games")
     for a, b in pairs:
@@ -440,8 +448,8 @@ def round_robin(
     return rr
 
 
-def _pair_files(cache, env_name, env_options, games, seed, deterministic, agents, archs, stack):
-    """``(a, b) -> path`` of the pair's file in ``cache`` (module docstring)."""
+def _pair_keys(env_name, env_options, games, seed, deterministic, agents, archs, stack):
+    """``(a, b) -> key``: the digest a pair's games are cached under (module docstring)."""
     context = repr((CACHE_VERSION, env_name, env_options, games, seed, deterministic))
     ids = []
     for ag in agents:
@@ -454,27 +462,39 @@ def _pair_files(cache, env_name, env_options, games, seed, deterministic, agents
             h.update(f"reference {ag.kind}".encode())
         ids.append(h.hexdigest())
 
-    def path(a: int, b: int) -> Path:
+    def key(a: int, b: int) -> str:
         flip = "m" if a > b else "p"  # the mirrored scenarios or the plain ones
-        name = hashlib.sha256(f"{ids[a]} {ids[b]} {flip}".encode()).hexdigest()[:32]
-        return cache / f"{name}.npz"
+        return hashlib.sha256(f"{ids[a]} {ids[b]} {flip}".encode()).hexdigest()[:32]
 
-    return path
-
-
-def _load_pair(path: Path):
-    """``(outcome, ego_return, opp_return)`` of a cached pair, or None."""
-    try:
-        with np.load(path) as z:
-            return z["outcome"], z["ego_return"], z["opp_return"]
-    except (OSError, KeyError, ValueError):  # absent, or unreadable: play it again
-        return None
+    return key
 
 
-def _save_pair(path: Path, outcome, ego_return, opp_return) -> None:
+def _load_cache(cache: Path) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Every pair in ``cache``: key -> (outcome, ego_return, opp_return). A file that
+    cannot be read is skipped: its pairs are played again."""
+    out = {}
+    for path in sorted(cache.glob("*.npz")):
+        try:
+            with np.load(path) as z:
+                keys, o, r, q = z["keys"], z["outcome"], z["ego_return"], z["opp_return"]
+        except (OSError, KeyError, ValueError, EOFError):
+            continue
+        out.update({str(k): (o[i], r[i], q[i]) for i, k in enumerate(keys)})
+    return out
+
+
+def _save_pairs(cache: Path, keys, outcome, ego_return, opp_return, ea, ob) -> None:
+    """One call's pairs, atomically, in a file named by their keys."""
     buf = io.BytesIO()
-    np.savez(buf, outcome=outcome, ego_return=ego_return, opp_return=opp_return)
-    ckpt.atomic_write(path, buf.getvalue())
+    np.savez(
+        buf,
+        keys=np.array(keys),
+        outcome=outcome[ea, ob],
+        ego_return=ego_return[ea, ob],
+        opp_return=opp_return[ea, ob],
+    )
+    name = hashlib.sha256(" ".join(keys).encode()).hexdigest()[:32]
+    ckpt.atomic_write(cache / f"{name}.npz", buf.getvalue())
 
 
 # -- statistics ------------------------------------------------------------------
