@@ -451,13 +451,14 @@ def round_robin(
 def _pair_keys(env_name, env_options, games, seed, deterministic, agents, archs, stack):
     """``(a, b) -> key``: the digest a pair's games are cached under (module docstring)."""
     context = repr((CACHE_VERSION, env_name, env_options, games, seed, deterministic))
+    host = [[np.asarray(leaf) for leaf in jax.tree.leaves(g)] for g in stack]  # one copy a leaf
     ids = []
     for ag in agents:
         h = hashlib.sha256(context.encode())
         if ag.kind == ACTOR:
             h.update(repr(archs[ag.group]).encode())
-            for leaf in jax.tree.leaves(stack[ag.group]):
-                h.update(np.ascontiguousarray(np.asarray(leaf[ag.member])).tobytes())
+            for leaf in host[ag.group]:
+                h.update(np.ascontiguousarray(leaf[ag.member]).tobytes())
         else:
             h.update(f"reference {ag.kind}".encode())
         ids.append(h.hexdigest())
