@@ -503,7 +503,7 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState):
     bins = M + 1  # per scenario, and one for what no scenario is credited with
 
     def env_step(carry, k):
-        ls, env_steps, pool, reserved, pointer, counts = carry
+        ls, env_steps, pool, reserved, pointer, ret_sum = carry
         k_ego, k_opp, k_env = jax.random.split(k, 3)
         s = pool.scenario
         seats = seats_of(s.psi)
@@ -519,11 +519,8 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState):
         ego_reward = seats.ego(step.reward)
         credit = jnp.where(pool.issued == gen, pool.index, M)
         outcome = jnp.where(done, info["outcome"], 0.0)
-        per_bin = lambda x: jax.ops.segment_sum(x.astype(jnp.float32), credit, bins)  # noqa: E731
-        wins, losses, episodes, ret_sum = counts
-        wins = wins + per_bin(outcome > 0)
-        losses = losses + per_bin(outcome < 0)
-        episodes = episodes + per_bin(done)
+        # An episode's end per env (won, lost, ended), credited once a rollout.
+        ended = jnp.stack([outcome > 0, outcome < 0, done], -1)  # [B, 3]
         ret_sum = ret_sum + ((ego_reward * weight).sum(-1) / jnp.maximum(weight.sum(-1), 1)).sum()
         learn = weight * pool.learn_weight[:, None]
         tr = _transitions(explorer, seats, step, obs, ego_obs, action, ego_reward, learn, extras)
@@ -535,8 +532,7 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState):
         reserved = jnp.where(done, queue(pointer + rank), reserved)
         pointer = pointer + done.sum(dtype=jnp.int32)
         pool = pool.replace(env_state=pool.env_state.replace(psi=restart_psi(reserved)))
-        counts = (wins, losses, episodes, ret_sum)
-        return (ls, env_steps, pool, reserved, pointer, counts), (tr, credit, weight)
+        return (ls, env_steps, pool, reserved, pointer, ret_sum), (tr, credit, weight, ended)
 
     def rollout(carry, x):
         ls, pool, reserved, pointer, counts, regret_sum, credit_w = carry
@@ -544,16 +540,21 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState):
         k_steps, k_upd = jax.random.split(k)
         step_keys = jax.random.split(k_steps, cfg.rollout_len)
         env_steps = ts.env_steps + r * vector_steps  # at the rollout's start
-        (ls, _, pool, reserved, pointer, counts), (tr, credit, weight) = jax.lax.scan(
+        wins, losses, episodes, ret_sum = counts
+        (ls, _, pool, reserved, pointer, ret_sum), (tr, credit, weight, ended) = jax.lax.scan(
             env_step,
-            (ls, env_steps, pool, reserved, pointer, counts),
+            (ls, env_steps, pool, reserved, pointer, ret_sum),
             step_keys,
             unroll=cfg.scan_unroll,
         )
         last_obs = seats_of(pool.scenario.psi).ego(pool.obs)
         ls, adv, stats = explorer.learn(k_upd, ls, tr, last_obs, env_steps)
-        positive = (jnp.maximum(adv, 0.0) * weight).sum(-1).reshape(-1)  # [L * B]
+        # Per scenario, over the rollout's L x B env steps: one scatter a rollout,
+        # not one a step (the counts are integers: the same sums in any order).
         credit = credit.reshape(-1)
+        per_bin = jax.ops.segment_sum(ended.reshape(-1, 3).astype(jnp.float32), credit, bins)
+        counts = (wins + per_bin[:, 0], losses + per_bin[:, 1], episodes + per_bin[:, 2], ret_sum)
+        positive = (jnp.maximum(adv, 0.0) * weight).sum(-1).reshape(-1)  # [L * B]
         regret_sum = regret_sum + jax.ops.segment_sum(positive, credit, bins)
         credit_w = credit_w + jax.ops.segment_sum(weight.sum(-1).reshape(-1), credit, bins)
         return (ls, pool, reserved, pointer, counts, regret_sum, credit_w), stats

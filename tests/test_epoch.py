@@ -5,7 +5,9 @@ whole-episode layout where the two must agree, and exact resume. Every method
 trains in pool mode in tests/test_curricula.py (its Pong runs)."""
 
 import dataclasses
+import importlib.util
 import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -365,3 +367,21 @@ def test_pool_resume_matches_uninterrupted_run(tmp_path):
     assert rows == _rows(part) and len(rows) == 4
     assert [r["env_steps"] for r in rows] == [800, 1600, 2400, 3200]
     assert rows[0]["carried_episodes"] == 0 and sum(r["carried_episodes"] for r in rows) > 0
+
+
+def test_the_pool_step_scatters_nothing():
+    # The pool credits its episode ends to scenarios once a rollout: no scatter
+    # runs at every env step (benchmarks/step_ops.py counts the step's primitives).
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "step_ops.py"
+    spec = importlib.util.spec_from_file_location("step_ops", path)
+    step_ops = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(step_ops)
+    pool = resolve(tiny_config(rollout_len=50, rollouts_per_epoch=None, epoch_steps=4 * 50 * 2))
+    whole = resolve(tiny_config())
+    assert pool.epoch_steps and not whole.epoch_steps
+    c_pool, c_whole = step_ops.step_primitives(pool), step_ops.step_primitives(whole)
+    assert c_pool["scatter-add"] == c_pool["scatter"] == 0, c_pool
+    # the pool's step gathers every env's opponent from the library, and more
+    shapes = trainer.state_shapes(trainer.make_learner(pool), range(1))
+    leaves = len(jax.tree.leaves(shapes.library.params))
+    assert c_pool["gather"] >= c_whole["gather"] + leaves
