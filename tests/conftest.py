@@ -1,5 +1,8 @@
+import atexit
 import dataclasses
 import os
+import shutil
+import tempfile
 import types
 
 # Tests run on the CPU; keep XLA from grabbing every core per process.
@@ -24,6 +27,14 @@ import pytest  # noqa: E402
 if not FULL_COMPILE:
     jax.config.update("jax_disable_most_optimizations", True)
 jax.devices()  # the CPU client reads XLA_FLAGS now, once
+# The compiled programs of this process kept on disk for its lifetime: tests that
+# train the same configuration (a run and its resume, a shared tiny run) compile
+# it once. One folder per process (xdist worker), since the cache's writes are not
+# atomic; subprocesses compile on their own, as a user's command does.
+_COMPILE_CACHE = tempfile.mkdtemp(prefix="gemsjax-test-xla-")
+atexit.register(shutil.rmtree, _COMPILE_CACHE, ignore_errors=True)
+jax.config.update("jax_compilation_cache_dir", _COMPILE_CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 os.environ["XLA_FLAGS"] = _flags  # subprocesses get the command line's settings
 
 

@@ -274,8 +274,9 @@ def test_paper_learner_per_game():
 @pytest.mark.slow
 @pytest.mark.optimized  # most of its time is training, which the optimisations speed up
 def test_sac_gems_learns_pong(tmp_path):
-    # A small budget: 16 scenarios, 60k env steps, a gradient step per 2 env steps
-    # (about 40 s on a 2-core CPU; it wins about 90% against both players there).
+    # A small budget: 16 scenarios, 30k env steps, a gradient step per 2 env steps
+    # (it wins 89-94% against both players with seeds 0-2 on a 2-core CPU, 81-87%
+    # at 20k steps).
     sac = SACConfig(hidden=(64, 64), batch_size=64, replay_size=100_000, start_steps=2_000)
     sac = dataclasses.replace(sac, updates_per_step=0.5, update_after=1_000)
     cfg = TrainConfig(
@@ -284,10 +285,12 @@ def test_sac_gems_learns_pong(tmp_path):
         sac=sac,
         scenarios=16,
         rollout_len=50,
-        steps=60_000,
+        steps=30_000,
         epochs_per_chunk=50,
         quiet=True,
         final_games=0,
+        tensorboard=False,
+        curves=False,
         out=str(tmp_path / "run"),
     )
     agent = load_agent(train(cfg))

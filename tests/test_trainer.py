@@ -116,13 +116,17 @@ def _params(run_dir):
 
 @pytest.mark.optimized
 def test_resume_matches_uninterrupted_run(tmp_path):
-    # The bit-for-bit comparison is of the programs a user's runs compile.
-    full = train(dataclasses.replace(SMALL, out=str(tmp_path / "full")))
-    part_cfg = dataclasses.replace(SMALL, out=str(tmp_path / "part"), steps=16 * 300 * 1)
+    # The bit-for-bit comparison is of the programs a user's runs compile. One
+    # library capacity for both runs (the full run's 5 slots), so that the part run
+    # and its resume compile the full run's programs (the suite's compile cache,
+    # tests/conftest.py); tests/test_library.py resumes into a grown library.
+    both = dataclasses.replace(SMALL, library_capacity=5)
+    full = train(dataclasses.replace(both, out=str(tmp_path / "full")))
+    part_cfg = dataclasses.replace(both, out=str(tmp_path / "part"), steps=16 * 300 * 1)
     part = train(part_cfg)
     # a crash mid-write leaves a stray temporary file and the last good checkpoint
     (part / f".{CHECKPOINT}.tmp-999").write_bytes(b"half a checkpoint")
-    train(dataclasses.replace(SMALL, resume=str(part), steps=SMALL.steps))
+    train(dataclasses.replace(both, resume=str(part), steps=SMALL.steps))
     a, b = _params(full), _params(part)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
