@@ -255,18 +255,28 @@ def _init_pool(learner: Learner, sc, learn_weight, key) -> Pool:
 
 
 def init_states(learner: Learner, seeds) -> TrainState:
-    """Stacked states, one per seed (leading axis)."""
-    keys = jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
+    """Stacked states, one per seed (leading axis).
+
+    Each seed's state comes from one compiled, unbatched program run once per
+    seed, and the states are stacked after: the same program vmapped over the
+    seeds wedged XLA's CPU client for good in some configurations
+    (docs/architecture.md)."""
+    one = _state_maker(learner)
+    states = [one(jax.random.PRNGKey(int(s))) for s in seeds]
     sharding = parallel.state_sharding(learner.mesh, learner.placement)
-    init = jax.jit(jax.vmap(lambda k: init_state(learner, k)), out_shardings=sharding)
-    return init(keys)
+    stack = jax.jit(lambda *xs: jax.tree.map(lambda *x: jnp.stack(x), *xs), out_shardings=sharding)
+    return stack(*states)
+
+
+def _state_maker(learner: Learner):
+    return jax.jit(lambda k: init_state(learner, k))
 
 
 def initial_actor(learner: Learner, seed: int):
     """Seed ``seed``'s initial actor parameters as :func:`init_states` makes them
     (a leading axis of one seed), made again for a resumed run's final report."""
-    keys = jnp.stack([jax.random.PRNGKey(int(seed))])
-    return jax.jit(jax.vmap(lambda k: init_state(learner, k).params["actor"]))(keys)
+    actor = _state_maker(learner)(jax.random.PRNGKey(int(seed))).params["actor"]
+    return jax.tree.map(lambda x: x[None], actor)
 
 
 def state_shapes(learner: Learner, seeds) -> TrainState:

@@ -99,27 +99,40 @@ def test_importing_gemsjax_changes_nothing_about_jax():
     assert out.stdout.strip().splitlines()[-1] == "None True"
 
 
-WEDGE_PROBE = (
-    "import gemsjax.cli as c; c.configure_runtime(); import jax; "
-    "from gemsjax import trainer; from gemsjax.config import TrainConfig, resolve; "
-    "cfg = resolve(TrainConfig(env='pong', algo='gems', steps=200000, num_seeds=10)); "
-    "s = trainer.init_states(trainer.make_learner(cfg), range(10)); "
-    "jax.block_until_ready(s); print('made')"
-)
+def _wedge_probe(env_name, scenarios, seeds):
+    return (
+        "import gemsjax.cli as c; c.configure_runtime(); import jax; "
+        "from gemsjax import trainer; from gemsjax.config import TrainConfig, resolve; "
+        f"cfg = resolve(TrainConfig(env={env_name!r}, algo='gems', scenarios={scenarios}, "
+        f"steps=500000, num_seeds={seeds})); "
+        f"s = trainer.init_states(trainer.make_learner(cfg), range({seeds})); "
+        "jax.block_until_ready(s); print('made')"
+    )
 
 
 @pytest.mark.slow
-def test_the_states_that_wedged_the_cpu_client_are_made():
-    """Ten seeds' GEMS Pong states: with XLA's concurrency-optimized scheduler on,
-    their program wedged for good in 6 of 10 fresh processes on a 2-core CPU
-    (docs/architecture.md). Three processes in a row must each finish well
-    inside the bound (about 10 s each there)."""
+@pytest.mark.parametrize(
+    "env_name,scenarios,seeds,runs",
+    [
+        # With XLA's concurrency-optimized scheduler on, this program wedged in 6
+        # of 10 fresh processes on a 2-core CPU.
+        ("pong", 200, 10, 3),
+        # Vmapped over the seeds, this one wedged in every fresh process whatever
+        # the flags; init_states makes each seed's state on its own.
+        ("simple_adversary", 50, 5, 2),
+    ],
+)
+def test_the_states_that_wedged_the_cpu_client_are_made(env_name, scenarios, seeds, runs):
+    """States whose program wedged XLA's CPU client for good (docs/architecture.md):
+    each fresh process in a row must finish well inside the bound (about 10 s
+    each on a 2-core CPU)."""
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS",)}
     env["JAX_PLATFORMS"] = "cpu"
-    for _ in range(3):
+    probe = _wedge_probe(env_name, scenarios, seeds)
+    for _ in range(runs):
         try:
             out = subprocess.run(
-                [sys.executable, "-c", WEDGE_PROBE],
+                [sys.executable, "-c", probe],
                 env=env,
                 capture_output=True,
                 text=True,
