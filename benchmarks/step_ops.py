@@ -45,24 +45,34 @@ def _scans(jaxpr):
             yield from _scans(sub)
 
 
-def _count(jaxpr, counts):
+def _count(jaxpr, counts, loops, library_shapes):
+    """Primitives of ``jaxpr`` into ``counts`` (those inside while loops, whose
+    trips vary a step, into ``loops``), and as "library gather" the gathers
+    whose operand is shaped as one of the opponent library's parameters."""
     for e in jaxpr.eqns:
         counts[e.primitive.name] += 1
+        if e.primitive.name == "gather" and tuple(e.invars[0].aval.shape) in library_shapes:
+            counts["library gather"] += 1
         for sub in _subjaxprs(e):
-            _count(sub, counts)
+            _count(sub, loops if e.primitive.name == "while" else counts, loops, library_shapes)
     return counts
 
 
-def step_primitives(cfg: TrainConfig) -> collections.Counter:
+def step_primitives(cfg: TrainConfig) -> tuple[collections.Counter, collections.Counter]:
     """Primitive counts of one env step of the one-seed training chunk of the
-    resolved run configuration ``cfg``."""
+    resolved run configuration ``cfg``: those run every step, and those of the
+    while loops in it (run once a trip)."""
     learner = trainer.make_learner(cfg)
     chunk = trainer.make_chunk(learner, 1)
-    jaxpr = jax.make_jaxpr(chunk)(trainer.state_shapes(learner, range(1))).jaxpr
+    shapes = trainer.state_shapes(learner, range(1))
+    jaxpr = jax.make_jaxpr(chunk)(shapes).jaxpr
     steps = [e for e in _scans(jaxpr) if e.params["length"] == cfg.rollout_len]
     if not steps:
         raise SystemExit(f"no scan of length rollout_len={cfg.rollout_len} in the chunk")
-    return _count(steps[0].params["jaxpr"].jaxpr, collections.Counter())
+    library_shapes = {tuple(x.shape) for x in jax.tree.leaves(shapes.library.params)}
+    every, loops = collections.Counter(), collections.Counter()
+    _count(steps[0].params["jaxpr"].jaxpr, every, loops, library_shapes)
+    return every, loops
 
 
 def main():
@@ -71,17 +81,21 @@ def main():
     args = ap.parse_args()
     configure_runtime()
     rows, flat = [], {}
+    kinds = KINDS + ("library gather",)
     for name, epoch_steps in LAYOUTS.items():
-        c = step_primitives(resolve(TrainConfig(env=args.env, quiet=True, epoch_steps=epoch_steps)))
-        total = sum(c.values())
-        rows.append((name, total, [c[k] for k in KINDS]))
-        flat[f"{args.env}_{name}_step_primitives"] = total
-        for k in KINDS:
-            flat[f"{args.env}_{name}_step_{k.replace('-', '_')}"] = c[k]
-    print(f"| {args.env} layout | primitives an env step | " + " | ".join(KINDS) + " |")
-    print("|---|---|" + "---|" * len(KINDS))
-    for name, total, kinds in rows:
-        print(f"| {name} | {total} | " + " | ".join(map(str, kinds)) + " |")
+        cfg = resolve(TrainConfig(env=args.env, quiet=True, epoch_steps=epoch_steps))
+        for where, c in zip(("a step", "a loop trip"), step_primitives(cfg), strict=True):
+            if where == "a loop trip" and not c:
+                continue
+            key = f"{args.env}_{name}_{'step' if where == 'a step' else 'loop_trip'}"
+            rows.append((name, where, sum(c.values()) - c["library gather"], [c[k] for k in kinds]))
+            flat[f"{key}_primitives"] = rows[-1][2]
+            for k in kinds:
+                flat[f"{key}_{k.replace('-', '_').replace(' ', '_')}"] = c[k]
+    print(f"| {args.env} layout | run | primitives | " + " | ".join(kinds) + " |")
+    print("|---|---|---|" + "---|" * len(kinds))
+    for name, where, total, counts in rows:
+        print(f"| {name} | {where} | {total} | " + " | ".join(map(str, counts)) + " |")
     print(json.dumps(flat))
 
 

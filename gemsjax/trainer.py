@@ -55,8 +55,10 @@ number of env steps whatever ``M`` and the episode limit, and the ``B`` envs of
   (PSRO's and GC's games are their own, SPDL's ``init_value`` comes from a fresh
   reset of every scenario). ``scored_share`` is the share with an outcome.
 - *Opponents.* Each env's scenario is its own (a carried one differs from its
-  slot's), so the opponent's parameters are gathered from the library by each
-  env's opponent gene at every step (``[B, ...]``). A carried episode whose ring
+  slot's), so each env's opponent parameters (``[B, ...]``) are gathered from
+  the library by its opponent gene at every rollout's start and ride in the
+  step's carry; an env that takes a new scenario has its row gathered again
+  (:func:`refresh_rows`), not all ``B`` rows a step. A carried episode whose ring
   slot a newer checkpoint takes (a library smaller than the run's checkpoints)
   plays on against the newer one.
 - *Size.* ``rollout_len x rollouts_per_epoch x B`` env steps, the nearest whole
@@ -466,9 +468,11 @@ def queue_order(key: jax.Array, m: int, b: int, e: int) -> jax.Array:
     return jax.random.permutation(jax.random.fold_in(key, 0x51), m).astype(jnp.int32)
 
 
-def _pool_epoch(learner: Learner, ts: PoolTrainState):
+def _pool_epoch(learner: Learner, ts: PoolTrainState, seed_axis: str | None = None):
     """One generation of ``cfg.steps_per_epoch`` env steps on the pool (module
-    docstring): the queue, the credit to the scenarios of this generation."""
+    docstring): the queue, the credit to the scenarios of this generation.
+    ``seed_axis``: the name of a vmapped axis over seeds, if any (see
+    :func:`refresh_rows`)."""
     cfg, env, cur = learner.config, learner.env, learner.curriculum
     spec, explorer = env.spec, learner.explorer
     M, E, T = cfg.scenarios, cfg.envs_per_scenario, spec.team_size
@@ -513,15 +517,16 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState):
     bins = M + 1  # per scenario, and one for what no scenario is credited with
 
     def env_step(carry, k):
-        ls, env_steps, pool, reserved, pointer, ret_sum = carry
+        ls, env_steps, pool, reserved, pointer, ret_sum, opp_params = carry
         k_ego, k_opp, k_env = jax.random.split(k, 3)
         s = pool.scenario
         seats = seats_of(s.psi)
         weight = seats.ego_weight  # [B, T]
         ego_obs = seats.ego(pool.obs)
         action, extras = explorer.act(ls, ego_obs, k_ego, env_steps)
-        # Per env and per step: an env's scenario is its own (a carried one too).
-        opponent = acting.scenario_opponent(learner.actor, library.gather(lib, s.opponent), s, spec)
+        # An env's scenario is its own (a carried one too): its opponent's
+        # parameters ride in the carry, refreshed for the envs that take a new one.
+        opponent = acting.scenario_opponent(learner.actor, opp_params, s, spec)
         o_act = opponent(seats.opp(pool.obs)[:, None], pool.t[:, None], k_opp)[:, 0]
         step = acting.joint_step(env, seats, pool.env_state, action, o_act, k_env)
         env_state, obs = learner.shard((step.state, step.obs))
@@ -542,7 +547,9 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState):
         reserved = jnp.where(done, queue(pointer + rank), reserved)
         pointer = pointer + done.sum(dtype=jnp.int32)
         pool = pool.replace(env_state=pool.env_state.replace(psi=restart_psi(reserved)))
-        return (ls, env_steps, pool, reserved, pointer, ret_sum), (tr, credit, weight, ended)
+        opp_params = refresh_rows(lib, opp_params, done, pool.scenario.opponent, seed_axis)
+        carry = (ls, env_steps, pool, reserved, pointer, ret_sum, opp_params)
+        return carry, (tr, credit, weight, ended)
 
     def rollout(carry, x):
         ls, pool, reserved, pointer, counts, regret_sum, credit_w = carry
@@ -551,9 +558,10 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState):
         step_keys = jax.random.split(k_steps, cfg.rollout_len)
         env_steps = ts.env_steps + r * vector_steps  # at the rollout's start
         wins, losses, episodes, ret_sum = counts
-        (ls, _, pool, reserved, pointer, ret_sum), (tr, credit, weight, ended) = jax.lax.scan(
+        opp_params = library.gather(lib, pool.scenario.opponent)  # [B, ...], once a rollout
+        (ls, _, pool, reserved, pointer, ret_sum, _), (tr, credit, weight, ended) = jax.lax.scan(
             env_step,
-            (ls, env_steps, pool, reserved, pointer, ret_sum),
+            (ls, env_steps, pool, reserved, pointer, ret_sum, opp_params),
             step_keys,
             unroll=cfg.scan_unroll,
         )
@@ -603,16 +611,58 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState):
     return new_ts, metrics
 
 
+def refresh_rows(lib: library.Library, params, changed, genes, seed_axis: str | None = None):
+    """``params`` (``[B, ...]``, the library's actors of ``B`` envs) with row ``b``
+    gathered again from ``lib`` by ``genes[b]`` wherever ``changed[b]``: the
+    same as ``library.gather(lib, genes)`` where the other rows already hold
+    their genes' actors, at the cost of the changed rows only (a few an env
+    step, against all ``B``), ``REFRESH_ROWS`` a loop trip.
+
+    Under a ``vmap`` over seeds whose axis is named ``seed_axis`` the trip count
+    is the largest over the seeds, so the loop stays a loop (a batched trip
+    count would make every trip select over all of ``params``); the extra trips
+    of a seed with fewer changed rows write nothing."""
+    (B,) = changed.shape
+    k = min(B, REFRESH_ROWS)
+    rank = jnp.where(changed, jnp.cumsum(changed, dtype=jnp.int32) - 1, -1)
+    trips = (changed.sum(dtype=jnp.int32) + k - 1) // k
+    if seed_axis is not None:
+        trips = jax.lax.pmax(trips, seed_axis)
+
+    def trip(i, params):
+        # the changed envs of ranks i k ... i k + k - 1 (B, dropped, past the last)
+        match = rank[None, :] == (i * k + jnp.arange(k, dtype=jnp.int32))[:, None]  # [k, B]
+        idx = jnp.where(match.any(1), jnp.argmax(match, 1), B)
+        new = library.gather(lib, genes[jnp.minimum(idx, B - 1)])
+        return jax.tree.map(lambda buf, x: buf.at[idx].set(x, mode="drop"), params, new)
+
+    return jax.lax.fori_loop(0, trips, trip, params)
+
+
+REFRESH_ROWS = 8
+"""Rows :func:`refresh_rows` gathers a loop trip: a Pong pool of 200 envs ends
+about one episode an env step."""
+
+SEED_AXIS = "seed"
+"""The name of :func:`make_chunk`'s vmapped axis over seeds."""
+
+
 def make_chunk(learner: Learner, num_epochs: int):
     """A jitted function ``states -> (states, metrics)`` running ``num_epochs`` epochs
     for every seed of the stacked ``states``; metrics are ``[seeds, num_epochs]``."""
 
-    epoch = _pool_epoch if learner.config.epoch_steps else _epoch
+    if learner.config.epoch_steps:
+        epoch = lambda ts: _pool_epoch(learner, ts, SEED_AXIS)  # noqa: E731
+    else:
+        epoch = lambda ts: _epoch(learner, ts)  # noqa: E731
 
     def one_seed(ts):
-        return jax.lax.scan(lambda s, _: epoch(learner, s), ts, None, length=num_epochs)
+        return jax.lax.scan(lambda s, _: epoch(s), ts, None, length=num_epochs)
 
     sharding = parallel.state_sharding(learner.mesh, learner.placement)
     return jax.jit(
-        jax.vmap(one_seed), donate_argnums=0, in_shardings=sharding, out_shardings=sharding
+        jax.vmap(one_seed, axis_name=SEED_AXIS),
+        donate_argnums=0,
+        in_shardings=sharding,
+        out_shardings=sharding,
     )

@@ -18,7 +18,7 @@ from helpers import tiny_config
 
 import envs_jax
 from envs_jax.base import Env, EnvSpec, Gene, TrainDefaults
-from gemsjax import checkpoint, genome, trainer
+from gemsjax import checkpoint, genome, library, trainer
 from gemsjax.config import PPOConfig, TrainConfig, epoch_layout, resolve
 from gemsjax.curricula import Curriculum
 from gemsjax.run import train
@@ -379,9 +379,65 @@ def test_the_pool_step_scatters_nothing():
     pool = resolve(tiny_config(rollout_len=50, rollouts_per_epoch=None, epoch_steps=4 * 50 * 2))
     whole = resolve(tiny_config())
     assert pool.epoch_steps and not whole.epoch_steps
-    c_pool, c_whole = step_ops.step_primitives(pool), step_ops.step_primitives(whole)
+    (c_pool, c_loops), (c_whole, _) = (
+        step_ops.step_primitives(pool),
+        step_ops.step_primitives(whole),
+    )
     assert c_pool["scatter-add"] == c_pool["scatter"] == 0, c_pool
-    # the pool's step gathers every env's opponent from the library, and more
+    # no env step gathers every env's opponent from the library: only the rows
+    # of the envs that took a new scenario, in the refresh loop
     shapes = trainer.state_shapes(trainer.make_learner(pool), range(1))
     leaves = len(jax.tree.leaves(shapes.library.params))
-    assert c_pool["gather"] >= c_whole["gather"] + leaves
+    assert c_pool["library gather"] == c_whole["library gather"] == 0, c_pool
+    assert c_loops["library gather"] == leaves, c_loops
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_refresh_rows_is_the_gather_of_the_changed_rows(seed):
+    """trainer.refresh_rows against NumPy, alone and vmapped over seeds (the
+    named axis of make_chunk) whose counts of changed rows differ: none, a few,
+    more than a loop trip's, all."""
+    rng = np.random.default_rng(seed)
+    S, B, C = 4, 21, 6
+    lib = library.Library(
+        {
+            "w": jnp.asarray(rng.normal(size=(S, C, 3, 2)), jnp.float32),
+            "b": jnp.asarray(rng.normal(size=(S, C)), jnp.float32),
+        },
+        jnp.full((S,), C, jnp.int32),
+        jnp.full((S,), C, jnp.int32),
+    )
+    params = {
+        "w": jnp.asarray(rng.normal(size=(S, B, 3, 2)), jnp.float32),
+        "b": jnp.asarray(rng.normal(size=(S, B)), jnp.float32),
+    }
+    genes = jnp.asarray(rng.integers(0, C + 1, size=(S, B)), jnp.int32)
+    share = np.array([0.0, 0.2, 0.7, 1.0])[rng.permutation(4)]
+    changed = jnp.asarray(rng.random((S, B)) < share[:, None])
+    assert int(changed.sum(1).max()) > trainer.REFRESH_ROWS
+    slot = np.clip(np.asarray(genes) - 1, 0, C - 1)
+    want = {
+        k: np.where(
+            np.asarray(changed).reshape(S, B, *([1] * (v.ndim - 2))),
+            np.take_along_axis(
+                np.asarray(lib.params[k]), slot.reshape(S, B, *([1] * (v.ndim - 2))), 1
+            ),
+            np.asarray(v),
+        )
+        for k, v in params.items()
+    }
+    named = jax.jit(
+        jax.vmap(lambda l, p, c, g: trainer.refresh_rows(l, p, c, g, "s"), axis_name="s")
+    )(lib, params, changed, genes)
+    alone = [
+        trainer.refresh_rows(
+            jax.tree.map(lambda x: x[i], lib),
+            jax.tree.map(lambda x: x[i], params),
+            changed[i],
+            genes[i],
+        )
+        for i in range(S)
+    ]
+    for k in params:
+        np.testing.assert_array_equal(np.asarray(named[k]), want[k])
+        np.testing.assert_array_equal(np.stack([np.asarray(a[k]) for a in alone]), want[k])
