@@ -8,6 +8,7 @@
 #   benchmarks/gpu_suite.sh pong1w     # the same with whole-episode epochs (117 generations)
 #   benchmarks/gpu_suite.sh pong1c     # the defaults in chunks of 35 generations, not 5
 #   benchmarks/gpu_suite.sh pong1u     # the defaults with --scan-unroll 4
+#   benchmarks/gpu_suite.sh pong1r     # the defaults with --opponent-rows carry (GPU default: gather)
 #   benchmarks/gpu_suite.sh pong1g     # the defaults with while loops in CUDA graphs
 #   benchmarks/gpu_suite.sh sac        # GEMS+SAC against SAC's updates alone and the anchor
 #   benchmarks/gpu_suite.sh pong6      # six methods x 10 seeds of Pong, 3 at a time (wall time)
@@ -52,6 +53,11 @@ part_pong1w() { pong1 --epoch-steps 0 --epochs-per-chunk 20 --out "$out/pong1-wh
 # The defaults in 20 compiled calls of 35 generations, not 140 of 5: what the
 # calls' dispatch and metrics transfers cost at 700 generations.
 part_pong1c() { pong1 --epochs-per-chunk 35 --out "$out/pong1-chunk35"; }
+
+# The same run with each env's opponent parameters carried through a rollout and
+# refreshed in a loop for the envs that take a new scenario (the CPU's default;
+# the loop's trip count is read back to the host at every step on a GPU).
+part_pong1r() { pong1 --opponent-rows carry --out "$out/pong1-carry"; }
 
 # The same run with the rollout and PPO scans unrolled 4 iterations a loop trip
 # (--scan-unroll: the same computation, fewer loop trips).
@@ -131,7 +137,7 @@ mkdir -p "$out"
 rc=0
 for part in "$@"; do
   if ! declare -F "part_$part" >/dev/null; then
-    echo "unknown part: $part (acm, batches, pong1, pong1w, pong1c, pong1u, pong1g, sac, sacrr, pong6, pool20, pool20m50, pool20ring)" >&2
+    echo "unknown part: $part (acm, batches, pong1, pong1w, pong1c, pong1r, pong1u, pong1g, sac, sacrr, pong6, pool20, pool20m50, pool20ring)" >&2
     exit 2
   fi
   echo "== $part ($(date -u +%H:%M:%S), $cores cores)"

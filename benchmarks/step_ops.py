@@ -4,10 +4,12 @@ Traces one seed's training chunk (``gemsjax.trainer.make_chunk``) at a game's
 defaults and counts the primitives of its innermost scan, the env step that runs
 ``rollout_len`` times a rollout: all of them, and those that become separate
 memory passes on an accelerator (gathers, scatters, cumulative sums, matrix
-products). The pool layout (a generation every ``--epoch-steps``, the default)
-against whole-episode epochs (``--epoch-steps 0``). No timing: the counts are
-the same on every device, and on a GPU each step's kernels are launched once per
-env step (35,000 times in a 7e6-step Pong run with 200 envs). Prints a table,
+products). The pool layout (a generation every ``--epoch-steps``, the default),
+with each env's opponent parameters carried through a rollout or gathered at
+every step (``--opponent-rows``), against whole-episode epochs (``--epoch-steps
+0``). No timing: the counts are the same on every device, and on a GPU each
+step's kernels are launched once per env step (35,000 times in a 7e6-step Pong
+run with 200 envs). Prints a table,
 then one flat JSON object on its last line (``pong_pool_step_primitives``...).
 
     python benchmarks/step_ops.py [--env pong]
@@ -26,7 +28,8 @@ from gemsjax.cli import configure_runtime
 from gemsjax.config import TrainConfig, resolve
 
 KINDS = ("gather", "scatter-add", "scatter", "cumsum", "dot_general")
-LAYOUTS = {"pool": None, "whole": 0}  # --epoch-steps: the game's interval, or whole episodes
+# --epoch-steps (the game's interval, or whole episodes) and --opponent-rows
+LAYOUTS = {"pool": (None, "carry"), "pool_gather": (None, "gather"), "whole": (0, None)}
 
 
 def _subjaxprs(eqn):
@@ -82,8 +85,11 @@ def main():
     configure_runtime()
     rows, flat = [], {}
     kinds = KINDS + ("library gather",)
-    for name, epoch_steps in LAYOUTS.items():
-        cfg = resolve(TrainConfig(env=args.env, quiet=True, epoch_steps=epoch_steps))
+    for name, (epoch_steps, opponent_rows) in LAYOUTS.items():
+        cfg = TrainConfig(
+            env=args.env, quiet=True, epoch_steps=epoch_steps, opponent_rows=opponent_rows
+        )
+        cfg = resolve(cfg)
         for where, c in zip(("a step", "a loop trip"), step_primitives(cfg), strict=True):
             if where == "a loop trip" and not c:
                 continue

@@ -31,9 +31,20 @@ INT32_MAX = 2**31 - 1
 """The trainer counts env steps per seed in int32."""
 SEED_LIMIT = 2**32
 """PRNG seeds are 32-bit: seed + i must stay below this, or two runs share a key."""
-RESUME_OVERRIDES = ("steps", "ppo.lr", "sac.lr", "quiet", "log_every_chunks", "epochs_per_chunk")
+OPPONENT_ROWS = ("gather", "carry")
+"""The values of ``TrainConfig.opponent_rows``."""
+RESUME_OVERRIDES = (
+    "steps",
+    "ppo.lr",
+    "sac.lr",
+    "quiet",
+    "log_every_chunks",
+    "epochs_per_chunk",
+    "opponent_rows",
+)
 """The settings ``--resume`` may change (recorded in the run's config.json): the
-budget, the learning rate and how the run reports. Everything else is the run's."""
+budget, the learning rate, how the run reports and how the pool gives its envs
+their opponents (the same training either way). Everything else is the run's."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,6 +173,15 @@ class TrainConfig:
     small run is bound by loop trips (one seed of Pong: 35,100 env steps and 22,464
     Adam steps in sequence), so unrolling cuts that at the price of a longer
     compile; the same computation."""
+    opponent_rows: str | None = None
+    """How the pool (``--epoch-steps`` > 0) gives each env its opponent's
+    parameters at every env step: "gather" takes every env's row from the library
+    at every step; "carry" takes them once a rollout, carries them through its
+    steps and takes again only the rows of the envs that start a new scenario, in
+    a loop whose trip count depends on the step (on a GPU such a loop reads its
+    count back to the host at every step). The same training bit for bit. None:
+    "carry" on a CPU (about 20% less training time at Pong's defaults), "gather"
+    elsewhere (docs/performance.md)."""
     snapshot_every: int | None = None
     """Save every seed's ego actor into snapshots/ each time this many env steps
     per seed have passed (at the end of the chunk that crosses the mark), for the
@@ -463,6 +483,8 @@ def resolve(config: TrainConfig) -> TrainConfig:
         snapshot_every=(
             config.snapshot_every if config.snapshot_every is not None else game.snapshot_every
         ),
+        opponent_rows=config.opponent_rows
+        or ("carry" if jax.default_backend() == "cpu" else "gather"),
         learner=learner,
         ppo=ppo,
         sac=sac,
@@ -561,6 +583,10 @@ def _check(c: TrainConfig, env) -> None:
     )
     need(c.epochs_per_chunk >= 1, "--epochs-per-chunk must be >= 1")
     need(c.scan_unroll >= 1, f"--scan-unroll must be >= 1, got {c.scan_unroll}")
+    need(
+        c.opponent_rows in OPPONENT_ROWS,
+        f"--opponent-rows must be one of {', '.join(OPPONENT_ROWS)}, got {c.opponent_rows!r}",
+    )
     need(c.snapshot_every >= 0, f"--snapshot-every must be >= 0, got {c.snapshot_every}")
     need(c.devices is None or c.devices >= 1, f"--devices must be >= 1, got {c.devices}")
     need(c.log_every_chunks >= 1, "--log-every-chunks must be >= 1")

@@ -56,9 +56,10 @@ number of env steps whatever ``M`` and the episode limit, and the ``B`` envs of
   reset of every scenario). ``scored_share`` is the share with an outcome.
 - *Opponents.* Each env's scenario is its own (a carried one differs from its
   slot's), so each env's opponent parameters (``[B, ...]``) are gathered from
-  the library by its opponent gene at every rollout's start and ride in the
-  step's carry; an env that takes a new scenario has its row gathered again
-  (:func:`refresh_rows`), not all ``B`` rows a step. A carried episode whose ring
+  the library by its opponent gene: at every step (``opponent_rows="gather"``),
+  or at every rollout's start, riding in the step's carry, with the rows of the
+  envs that take a new scenario gathered again (``"carry"``,
+  :func:`refresh_rows`). A carried episode whose ring
   slot a newer checkpoint takes (a library smaller than the run's checkpoints)
   plays on against the newer one.
 - *Size.* ``rollout_len x rollouts_per_epoch x B`` env steps, the nearest whole
@@ -514,6 +515,7 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState, seed_axis: str | None = No
     pool = pool.replace(env_state=pool.env_state.replace(psi=restart_psi(reserved)))
     pool = learner.shard(pool)
     vector_steps = cfg.rollout_len * B  # env steps per rollout
+    carry_rows = cfg.opponent_rows == "carry"
     bins = M + 1  # per scenario, and one for what no scenario is credited with
 
     def env_step(carry, k):
@@ -524,9 +526,10 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState, seed_axis: str | None = No
         weight = seats.ego_weight  # [B, T]
         ego_obs = seats.ego(pool.obs)
         action, extras = explorer.act(ls, ego_obs, k_ego, env_steps)
-        # An env's scenario is its own (a carried one too): its opponent's
-        # parameters ride in the carry, refreshed for the envs that take a new one.
-        opponent = acting.scenario_opponent(learner.actor, opp_params, s, spec)
+        # An env's scenario is its own (a carried one too), and so are its
+        # opponent's parameters: from the library, or riding in the carry.
+        params = opp_params if carry_rows else library.gather(lib, s.opponent)
+        opponent = acting.scenario_opponent(learner.actor, params, s, spec)
         o_act = opponent(seats.opp(pool.obs)[:, None], pool.t[:, None], k_opp)[:, 0]
         step = acting.joint_step(env, seats, pool.env_state, action, o_act, k_env)
         env_state, obs = learner.shard((step.state, step.obs))
@@ -547,7 +550,8 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState, seed_axis: str | None = No
         reserved = jnp.where(done, queue(pointer + rank), reserved)
         pointer = pointer + done.sum(dtype=jnp.int32)
         pool = pool.replace(env_state=pool.env_state.replace(psi=restart_psi(reserved)))
-        opp_params = refresh_rows(lib, opp_params, done, pool.scenario.opponent, seed_axis)
+        if carry_rows:
+            opp_params = refresh_rows(lib, opp_params, done, pool.scenario.opponent, seed_axis)
         carry = (ls, env_steps, pool, reserved, pointer, ret_sum, opp_params)
         return carry, (tr, credit, weight, ended)
 
@@ -558,7 +562,8 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState, seed_axis: str | None = No
         step_keys = jax.random.split(k_steps, cfg.rollout_len)
         env_steps = ts.env_steps + r * vector_steps  # at the rollout's start
         wins, losses, episodes, ret_sum = counts
-        opp_params = library.gather(lib, pool.scenario.opponent)  # [B, ...], once a rollout
+        # [B, ...], once a rollout (cfg.opponent_rows "carry")
+        opp_params = library.gather(lib, pool.scenario.opponent) if carry_rows else None
         (ls, _, pool, reserved, pointer, ret_sum, _), (tr, credit, weight, ended) = jax.lax.scan(
             env_step,
             (ls, env_steps, pool, reserved, pointer, ret_sum, opp_params),

@@ -441,3 +441,39 @@ def test_refresh_rows_is_the_gather_of_the_changed_rows(seed):
     for k in params:
         np.testing.assert_array_equal(np.asarray(named[k]), want[k])
         np.testing.assert_array_equal(np.stack([np.asarray(a[k]) for a in alone]), want[k])
+
+
+@pytest.mark.optimized
+def test_the_pool_trains_the_same_with_carried_or_gathered_opponent_rows():
+    # Pong on a pool of 12 envs (library of 4, full after 4 generations), two
+    # seeds vmapped (their episodes end at different steps): the carried rows
+    # and their refresh give the state and metrics of the per-step gather, bit
+    # for bit, compiled as a run compiles them (with XLA's optimisations off the
+    # two programs round a few parameters differently in the last bit).
+    def run(rows):
+        cfg = resolve(
+            tiny_config(
+                scenarios=6,
+                envs_per_scenario=2,
+                rollout_len=20,  # Pong's episodes last 25 steps or more: they end mid-rollout
+                rollouts_per_epoch=None,
+                epoch_steps=12 * 20 * 2,
+                steps=12 * 20 * 2 * 8,
+                num_seeds=2,
+                genopt_prob=0.0,  # every opponent a checkpoint: every row counts
+                opponent_rows=rows,
+            )
+        )
+        assert cfg.opponent_rows == rows and cfg.epoch_steps
+        learner = trainer.make_learner(cfg)
+        states = trainer.init_states(learner, range(2))
+        states, metrics = trainer.make_chunk(learner, 8).lower(states).compile()(states)
+        return jax.device_get((states, metrics))
+
+    gathered, carried = run("gather"), run("carry")
+    leaves_g, leaves_c = jax.tree.leaves(gathered), jax.tree.leaves(carried)
+    assert len(leaves_g) == len(leaves_c)
+    for a, b in zip(leaves_g, leaves_c, strict=True):
+        np.testing.assert_array_equal(a, b)
+    metrics = gathered[1]
+    assert np.asarray(metrics.episodes).sum() > 12  # episodes ended, envs took new scenarios
