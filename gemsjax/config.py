@@ -180,7 +180,7 @@ class TrainConfig:
     steps and takes again only the rows of the envs that start a new scenario, in
     a loop whose trip count depends on the step (on a GPU such a loop reads its
     count back to the host at every step). The same training bit for bit. None:
-    "carry" on a CPU (about 20% less training time at Pong's defaults), "gather"
+    "carry" on a CPU (about 17% less training time at Pong's defaults), "gather"
     elsewhere (docs/performance.md)."""
     snapshot_every: int | None = None
     """Save every seed's ego actor into snapshots/ each time this many env steps
