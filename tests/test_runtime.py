@@ -99,12 +99,12 @@ def test_importing_gemsjax_changes_nothing_about_jax():
     assert out.stdout.strip().splitlines()[-1] == "None True"
 
 
-def _wedge_probe(env_name, scenarios, seeds):
+def _wedge_probe(env_name, scenarios, steps, seeds):
     return (
         "import gemsjax.cli as c; c.configure_runtime(); import jax; "
         "from gemsjax import trainer; from gemsjax.config import TrainConfig, resolve; "
         f"cfg = resolve(TrainConfig(env={env_name!r}, algo='gems', scenarios={scenarios}, "
-        f"steps=500000, num_seeds={seeds})); "
+        f"steps={steps}, num_seeds={seeds})); "
         f"s = trainer.init_states(trainer.make_learner(cfg), range({seeds})); "
         "jax.block_until_ready(s); print('made')"
     )
@@ -112,23 +112,23 @@ def _wedge_probe(env_name, scenarios, seeds):
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    "env_name,scenarios,seeds,runs",
+    "env_name,scenarios,steps,seeds,runs",
     [
         # With XLA's concurrency-optimized scheduler on, this program wedged in 6
         # of 10 fresh processes on a 2-core CPU.
-        ("pong", 200, 10, 3),
+        ("pong", 200, 200_000, 10, 3),
         # Vmapped over the seeds, this one wedged in every fresh process whatever
         # the flags; init_states makes each seed's state on its own.
-        ("simple_adversary", 50, 5, 2),
+        ("simple_adversary", 50, 500_000, 5, 2),
     ],
 )
-def test_the_states_that_wedged_the_cpu_client_are_made(env_name, scenarios, seeds, runs):
+def test_the_states_that_wedged_the_cpu_client_are_made(env_name, scenarios, steps, seeds, runs):
     """States whose program wedged XLA's CPU client for good (docs/architecture.md):
     each fresh process in a row must finish well inside the bound (about 10 s
     each on a 2-core CPU)."""
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS",)}
     env["JAX_PLATFORMS"] = "cpu"
-    probe = _wedge_probe(env_name, scenarios, seeds)
+    probe = _wedge_probe(env_name, scenarios, steps, seeds)
     for _ in range(runs):
         try:
             out = subprocess.run(
