@@ -10,6 +10,7 @@
 #   benchmarks/gpu_suite.sh pong1u     # the defaults with --scan-unroll 4
 #   benchmarks/gpu_suite.sh pong1r     # the defaults with --opponent-rows carry (GPU default: gather)
 #   benchmarks/gpu_suite.sh pong1g     # the defaults with while loops in CUDA graphs
+#   benchmarks/gpu_suite.sh psro       # PSRO's payoff row at 64-700 filled slots, 10 seeds, per call plan
 #   benchmarks/gpu_suite.sh sac        # GEMS+SAC against SAC's updates alone and the anchor
 #   benchmarks/gpu_suite.sh pong6      # six methods x 10 seeds of Pong, 3 at a time (wall time)
 #   benchmarks/gpu_suite.sh pool20     # FSP, GC+FSP, GEMS x 10 seeds on a pool of 20 envs
@@ -70,6 +71,14 @@ part_pong1u() { pong1 --scan-unroll 4 --out "$out/pong1-unroll4"; }
 part_pong1g() {
   XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
     pong1 --out "$out/pong1-graphs"
+}
+
+# PSRO's evaluation after a generation (its newest checkpoint against every
+# filled slot, 30 games each) in calls of 64 slots, against calls growing to
+# 128, 256 and the whole library: the same games in fewer sequential episodes.
+part_psro() {
+  timeout "$limit" python benchmarks/psro_eval.py --seeds 10 --sizes 64 128 256 512 700 \
+    --plans 64 64:128 64:256 64:1024
 }
 
 # SAC at the paper's settings: sequential updates/s of GEMS+SAC on Pong, of our
@@ -137,7 +146,7 @@ mkdir -p "$out"
 rc=0
 for part in "$@"; do
   if ! declare -F "part_$part" >/dev/null; then
-    echo "unknown part: $part (acm, batches, pong1, pong1w, pong1c, pong1r, pong1u, pong1g, sac, sacrr, pong6, pool20, pool20m50, pool20ring)" >&2
+    echo "unknown part: $part (acm, batches, psro, pong1, pong1w, pong1c, pong1r, pong1u, pong1g, sac, sacrr, pong6, pool20, pool20m50, pool20ring)" >&2
     exit 2
   fi
   echo "== $part ($(date -u +%H:%M:%S), $cores cores)"

@@ -246,10 +246,73 @@ def test_psro_evaluation_stops_after_the_last_filled_chunk():
     assert np.any(whole[2, 2:] != 0)  # the single call did play those slots
 
 
+def _psro_plan(size, sizes, cap):
+    """NumPy reference of the evaluation's calls: (start, slots) of each, the
+    widest size first while the slots left fill it, the smallest for the rest."""
+    calls, first = [], 0
+    for level in range(len(sizes) - 1, -1, -1):
+        n = sizes[level]
+        while (size - first >= n) if level else (size - first > 0):
+            calls.append((min(first, cap - n), n))
+            first += n
+    return calls
+
+
+@pytest.mark.parametrize("chunk,widest", [(1, 4), (2, 5), (1, 2)])
+def test_psro_calls_of_growing_size_play_the_filled_slots(chunk, widest):
+    """Calls of ``chunk * 2**i`` slots up to ``widest`` (capacity 5): every seed's
+    row equals one all-slot call's on the slots its calls cover (Pong draws
+    nothing from its keys), 0 past them, and the calls cover every filled slot
+    (the plan of a NumPy reference), vmapped over seeds of library sizes 1-5."""
+    cap = 5
+    lib, params = _library(cap, 1)
+    libs = [lib]
+    for j in range(1, cap):
+        new = ACTOR.init(jax.random.PRNGKey(50 + j), jnp.zeros((1, ENV.spec.obs_dim)))
+        lib = library.add(lib, new)
+        libs.append(lib)
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *libs)
+    keys = jax.random.split(jax.random.PRNGKey(7), cap)
+    slots = jnp.zeros((cap,), jnp.int32)
+    grow = PSRO(SPEC, ENV, ACTOR, 8, 2, 10, eval_chunk=chunk, eval_max_chunk=widest)
+    sizes = grow.call_sizes(cap)
+    assert sizes[0] == chunk and sizes[-1] == min(widest, cap)
+    assert all(b <= 2 * a for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+    one = PSRO(SPEC, ENV, ACTOR, 8, 2, 10, eval_chunk=cap)
+    got, whole = (
+        np.asarray(compiled(jax.vmap(c.payoff_row), keys, stacked, slots)(keys, stacked, slots))
+        for c in (grow, one)
+    )
+    for i, size in enumerate(range(1, cap + 1)):
+        covered = np.zeros(cap, bool)
+        for start, n in _psro_plan(size, sizes, cap):
+            covered[start : start + n] = True
+        assert covered[:size].all()
+        np.testing.assert_array_equal(got[i, covered], whole[i, covered])
+        assert np.all(got[i, ~covered] == 0)
+
+
+def test_psro_call_sizes():
+    cur = PSRO(SPEC, ENV, ACTOR, 8, 2, 10, eval_chunk=64, eval_max_chunk=1024)
+    assert cur.call_sizes(701) == (64, 128, 256, 512, 701)
+    assert cur.call_sizes(40) == (40,)
+    assert dataclasses.replace(cur, eval_max_chunk=None).call_sizes(701) == (64,)
+    assert dataclasses.replace(cur, eval_max_chunk=100).call_sizes(701) == (64, 100)
+    # the plan: floor(size / widest) widest calls, at most one of each between
+    assert [n for _, n in _psro_plan(700, cur.call_sizes(701), 701)] == [512, 128, 64]
+    assert [n for _, n in _psro_plan(701, cur.call_sizes(701), 701)] == [701]
+    assert len(_psro_plan(700, (64,), 701)) == 11
+
+
 def test_psro_eval_chunk_setting():
     assert _built("psro", algo_options=("eval_chunk=3",)).eval_chunk == 3
     with pytest.raises(ValueError, match="eval_chunk must be >= 1"):
         _built("psro", algo_options=("eval_chunk=0",))
+    grow = _built("psro", algo_options=("eval_chunk=3", "eval_max_chunk=12"))
+    assert grow.call_sizes(100) == (3, 6, 12)
+    assert _built("psro", algo_options=("eval_chunk=3", "eval_max_chunk=2")).call_sizes(100) == (3,)
+    with pytest.raises(ValueError, match="eval_max_chunk must be >= 1"):
+        _built("psro", algo_options=("eval_max_chunk=0",))
     with pytest.raises(ValueError, match="expected an integer"):
         _built("psro", algo_options=("eval_chunk=1.5",))
     with pytest.raises(ValueError, match="unknown option 'chunk'"):

@@ -11,24 +11,30 @@ the Nash mixture of the meta-game over the opponent library.
   (with a full ring the slot's old checkpoint is gone). Both sides play their
   actor's mean action (deterministic, as the round-robin evaluation does).
 - **Evaluation cost grows with the filled library, not the capacity.** The library
-  fills slots ``0 .. size - 1`` in order, so the games are played in chunks of
-  ``eval_chunk`` consecutive slots (``eval_chunk * match_times`` games, one
-  :func:`gemsjax.acting.play` call each) in a ``lax.while_loop`` that stops
-  after the chunk holding the last filled slot: ``ceil(size / eval_chunk)`` calls.
-  (Vmapped over seeds, the loop runs until every seed is done; finished seeds'
-  rows are left as they are.) With ``capacity`` not a multiple of the chunk, the
-  last chunk is shifted back to end at the last slot (its first slots are played
-  twice; the later result is kept). Within a chunk the opponent of game
-  ``(j, k)`` is slot ``j``'s actor, applied with a vmap over the chunk's stacked
-  parameters (no per-game copy). Games against empty slots of the last chunk and
-  against itself are played (static shapes) but not used. The ``psi`` of game
-  ``(j, k)`` is the same for any chunk size (drawn for the whole capacity, then
-  sliced); chunk 0 plays with the evaluation key itself, chunk ``c > 0`` with
-  ``fold_in(key, c)``. That matters only for games whose reset or step draws from
-  its key (SimpleAdversary's goal landmark): there a chunk past the first draws
-  differently from one call over all slots (same distribution); chunk 0, and so
-  a library within one chunk, gives exactly the games of one all-slot call (JAX's
-  default partitionable threefry: ``split(key, n)[i]`` does not depend on ``n``).
+  fills slots ``0 .. size - 1`` in order, so the games are played in calls over
+  consecutive slots (``n * match_times`` games for ``n`` slots, one
+  :func:`gemsjax.acting.play` call each), from slot 0 on, until the last filled slot
+  is played. A call's size is one of ``eval_chunk * 2**i`` slots up to
+  ``eval_max_chunk``: each level, largest first, plays while the slots left number
+  at least its size, and the smallest covers what remains, so a library of ``size``
+  slots takes ``floor(size / eval_max_chunk)`` calls of the largest size, at most
+  one of each size between and two of the smallest (with ``eval_max_chunk ==
+  eval_chunk``, ``ceil(size / eval_chunk)`` calls of one size). Fewer, wider calls
+  play the same games in fewer sequential episodes, which is what a latency-bound
+  accelerator pays for. (Vmapped over seeds, each size's loop runs until every seed
+  is done; finished seeds' rows are left as they are.) A call that would pass the
+  capacity is shifted back to end at the last slot (its first slots are played
+  twice; the later result is kept). Within a call the opponent of game ``(j, k)`` is
+  slot ``j``'s actor, applied with a vmap over the call's stacked parameters (no
+  per-game copy). Games against empty slots of the last call and against itself are
+  played (static shapes) but not used. The ``psi`` of game ``(j, k)`` is the same
+  for any call sizes (drawn for the whole capacity, then sliced); call 0 plays with
+  the evaluation key itself, call ``c > 0`` with ``fold_in(key, c)``. That matters
+  only for games whose reset or step draws from its key (SimpleAdversary's goal
+  landmark): there a call past the first draws differently from one call over all
+  slots (same distribution); call 0, and so a library within one call, gives exactly
+  the games of one all-slot call (JAX's default partitionable threefry: ``split(key,
+  n)[i]`` does not depend on ``n``).
 - **Meta-solver**: regret matching+ on the masked matrix (``psro_solver_iters``
   iterations in ``lax.scan``), returning the linearly weighted average strategy.
   By symmetry of the game both players' iterates coincide, so one population's
@@ -104,7 +110,20 @@ class PSRO(Curriculum):
     match_times: int
     solver_iters: int
     eval_chunk: int = 16
-    """Library slots per evaluation call (``eval_chunk * match_times`` games)."""
+    """Library slots of the smallest evaluation call (``eval_chunk * match_times``
+    games)."""
+    eval_max_chunk: int | None = None
+    """Library slots of the largest evaluation call (calls of ``eval_chunk * 2**i``
+    slots up to it); None: ``eval_chunk`` (calls of one size)."""
+
+    def call_sizes(self, capacity: int) -> tuple[int, ...]:
+        """The slots of each call size, smallest first: ``eval_chunk * 2**i`` up to
+        ``eval_max_chunk``, none wider than the library."""
+        sizes = [min(self.eval_chunk, capacity)]
+        top = min(max(self.eval_max_chunk or 0, sizes[0]), capacity)
+        while sizes[-1] < top:
+            sizes.append(min(2 * sizes[-1], top))
+        return tuple(sizes)
 
     def match_psi(self, key, capacity: int) -> jax.Array:
         """``[capacity * match_times, psi_dim]`` random ``psi``, game ``j * K + k``
@@ -118,38 +137,42 @@ class PSRO(Curriculum):
 
     def payoff_row(self, key, library, slot):
         """Mean outcome ``[capacity]`` of the checkpoint in ``slot`` against every
-        filled slot, chunk by chunk (module docstring); entries of slots past the
-        last filled chunk are 0."""
+        filled slot, in calls of the sizes of :meth:`call_sizes` (module
+        docstring); entries of slots past the last call are 0."""
         cap, k = library.capacity, self.match_times
-        chunk = min(self.eval_chunk, cap)
+        sizes = self.call_sizes(cap)
         k_psi, k_play = jax.random.split(key)
         psi = self.match_psi(k_psi, cap).reshape(cap, k, -1)
         ego = acting.actor_policy(self.actor, jax.tree.map(lambda b: b[slot], library.params))
 
-        def play_chunk(c, row):
-            start = jnp.minimum(c * chunk, cap - chunk)  # the last chunk: shifted back
+        def play_call(n, c, first, row):
+            start = jnp.minimum(first, cap - n)  # a call past the capacity: shifted back
 
-            def take(x):  # slots start .. start + chunk - 1
-                return jax.lax.dynamic_slice_in_dim(x, start, chunk)
+            def take(x):  # slots start .. start + n - 1
+                return jax.lax.dynamic_slice_in_dim(x, start, n)
 
             per_slot = acting.batched_actor_policy(self.actor, jax.tree.map(take, library.params))
 
-            def opponent(obs, t, key):  # obs [chunk*K, ..., D]: game j*K+k meets slot start+j
-                act = per_slot(obs.reshape((chunk, k) + obs.shape[1:]), t, key)
+            def opponent(obs, t, key):  # obs [n*K, ..., D]: game j*K+k meets slot start+j
+                act = per_slot(obs.reshape((n, k) + obs.shape[1:]), t, key)
                 return act.reshape(obs.shape[:-1] + act.shape[-1:])
 
-            games = take(psi).reshape(chunk * k, -1)
+            games = take(psi).reshape(n * k, -1)
             k_c = jax.lax.select(c == 0, k_play, jax.random.fold_in(k_play, c))
             result = acting.play(self.env, ego, opponent, games, k_c)
-            out = result.outcome.reshape(chunk, k).mean(-1)
-            return c + 1, jax.lax.dynamic_update_slice_in_dim(row, out, start, 0)
+            out = result.outcome.reshape(n, k).mean(-1)
+            return c + 1, first + n, jax.lax.dynamic_update_slice_in_dim(row, out, start, 0)
 
-        _, row = jax.lax.while_loop(
-            lambda carry: carry[0] * chunk < library.size,
-            lambda carry: play_chunk(*carry),
-            (jnp.zeros((), jnp.int32), jnp.zeros((cap,), jnp.float32)),
-        )
-        return row
+        carry = (jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32), jnp.zeros((cap,), jnp.float32))
+        for level, n in reversed(list(enumerate(sizes))):
+            # the largest sizes while the slots left fill them; the smallest: the rest
+            enough = (lambda left, n=n: left >= n) if level else (lambda left: left > 0)
+            carry = jax.lax.while_loop(
+                lambda carry, enough=enough: enough(library.size - carry[1]),
+                lambda carry, n=n: play_call(n, *carry),
+                carry,
+            )
+        return carry[2]
 
     def _draw(self, key, mixture, library):
         k_sc, k_opp = jax.random.split(key)
@@ -201,17 +224,24 @@ class PSROConfig:
     solver_iters: int = 2000
     """Iterations of the meta-solver (regret matching+, average strategy)."""
     eval_chunk: int | None = None
-    """Library slots evaluated per call (chunk x match_times games at once); the
-    calls stop after the last filled slot, so the evaluation cost grows with the
-    filled library, in steps of this many slots. None: 16 on a CPU, where the
-    games are compute-bound, 64 on an accelerator, where one wide call costs about
-    what a narrow one does (docs/performance.md); fixed when the run is made."""
+    """Library slots of the smallest evaluation call (chunk x match_times games at
+    once); the calls stop after the last filled slot, so the evaluation cost grows
+    with the filled library, in steps of this many slots. None: 16 on a CPU, where
+    the games are compute-bound, 64 on an accelerator, where one wide call costs
+    about what a narrow one does (docs/performance.md); fixed when the run is
+    made."""
+    eval_max_chunk: int | None = None
+    """Library slots of the widest evaluation call: the filled library is played in
+    calls of chunk x 2**i slots up to this many, the widest first (fewer
+    sequential games for the same games, module docstring). None: ``eval_chunk``
+    (every call one chunk)."""
 
     def resolved(self, env, num_scenarios: int, backend: str) -> PSROConfig:
         del num_scenarios
         chunk = self.eval_chunk if self.eval_chunk is not None else (16 if backend == "cpu" else 64)
         match = self.match_times or env.defaults.psro_match_times
-        return dataclasses.replace(self, match_times=match, eval_chunk=chunk)
+        widest = max(self.eval_max_chunk or chunk, chunk)
+        return dataclasses.replace(self, match_times=match, eval_chunk=chunk, eval_max_chunk=widest)
 
     def check(self) -> None:
         if self.match_times is not None and self.match_times < 1:
@@ -220,6 +250,8 @@ class PSROConfig:
             raise ValueError("psro option solver_iters must be >= 1")
         if self.eval_chunk is not None and self.eval_chunk < 1:
             raise ValueError("psro option eval_chunk must be >= 1")
+        if self.eval_max_chunk is not None and self.eval_max_chunk < 1:
+            raise ValueError("psro option eval_max_chunk must be >= 1")
 
 
 @register(
@@ -236,4 +268,5 @@ def build(config: PSROConfig, ctx: Context) -> PSRO:
         config.match_times,
         config.solver_iters,
         config.eval_chunk,
+        config.eval_max_chunk,
     )
