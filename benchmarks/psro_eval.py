@@ -37,15 +37,6 @@ def _plan(text: str) -> tuple[int, int]:
     return int(lo), int(hi or lo)
 
 
-def calls(size: int, sizes: tuple[int, ...]) -> int:
-    """Calls of the plan for ``size`` filled slots (the curriculum's rule)."""
-    n, first = 0, 0
-    for level in range(len(sizes) - 1, -1, -1):
-        while (size - first >= sizes[level]) if level else (size - first > 0):
-            n, first = n + 1, first + sizes[level]
-    return n
-
-
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--env", default="pong")
@@ -85,7 +76,6 @@ def main(argv=None) -> dict:
         )
         learner = trainer.make_learner(cfg)
         cur = learner.curriculum
-        sizes = cur.call_sizes(args.capacity)
         keys = jax.random.split(jax.random.PRNGKey(0), args.seeds)
         obs = jnp.zeros((1, learner.env.spec.obs_dim))
         params = jax.vmap(lambda k, obs=obs, learner=learner: learner.actor.init(k, obs))(keys)
@@ -106,10 +96,11 @@ def main(argv=None) -> dict:
             s = statistics.median(times)
             games = args.seeds * size * cur.match_times
             steps = games * learner.env.spec.max_steps
-            rows.append((chunk, widest, size, calls(size, sizes), games, s, steps / s, compile_s))
+            n = len(cur.calls(size, args.capacity))
+            rows.append((chunk, widest, size, n, games, s, steps / s, compile_s))
             key = f"psro_eval_{args.env}_s{args.seeds}_l{size}_c{chunk}_m{widest}"
             flat[f"{key}_s"] = round(s, 5)
-            flat[f"{key}_calls"] = calls(size, sizes)
+            flat[f"{key}_calls"] = n
 
     device = jax.devices()[0].device_kind
     print(f"device: {device}; {args.env}, {args.seeds} seeds, capacity {args.capacity}")

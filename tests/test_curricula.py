@@ -285,6 +285,7 @@ def test_psro_calls_of_growing_size_play_the_filled_slots(chunk, widest):
     )
     for i, size in enumerate(range(1, cap + 1)):
         covered = np.zeros(cap, bool)
+        assert grow.calls(size, cap) == _psro_plan(size, sizes, cap)
         for start, n in _psro_plan(size, sizes, cap):
             covered[start : start + n] = True
         assert covered[:size].all()

@@ -135,6 +135,18 @@ class PSRO(Curriculum):
             psi = psi.at[..., es.role_gene].set(es.psi_low[es.role_gene] + side)
         return psi.reshape(capacity * k, es.psi_dim)
 
+    def calls(self, size: int, capacity: int) -> list[tuple[int, int]]:
+        """``(first slot, slots)`` of each call :meth:`payoff_row` makes for a
+        library of ``capacity`` slots with ``size`` filled, in order (the rule of
+        its loops, in Python: for planning and benchmarks)."""
+        sizes, out, first = self.call_sizes(capacity), [], 0
+        for level in range(len(sizes) - 1, -1, -1):
+            n = sizes[level]
+            while (size - first >= n) if level else (size - first > 0):
+                out.append((min(first, capacity - n), n))
+                first += n
+        return out
+
     def payoff_row(self, key, library, slot):
         """Mean outcome ``[capacity]`` of the checkpoint in ``slot`` against every
         filled slot, in calls of the sizes of :meth:`call_sizes` (module
