@@ -22,7 +22,7 @@ from gemsjax.curricula import plr
 from gemsjax.curricula.base import Context, EpochResults
 from gemsjax.curricula.gc import GeneticCurriculum
 from gemsjax.curricula.maestro import LevelReplay
-from gemsjax.curricula.psro import PSRO, sample_opponents, solve_nash
+from gemsjax.curricula.psro import PSRO, PSROConfig, sample_opponents, solve_nash
 from gemsjax.curricula.spdl import SPDL, ContextDist, kl
 from gemsjax.networks import Actor
 from gemsjax.run import train
@@ -312,6 +312,11 @@ def test_psro_eval_chunk_setting():
     grow = _built("psro", algo_options=("eval_chunk=3", "eval_max_chunk=12"))
     assert grow.call_sizes(100) == (3, 6, 12)
     assert _built("psro", algo_options=("eval_chunk=3", "eval_max_chunk=2")).call_sizes(100) == (3,)
+    # the defaults per backend: one call size on a CPU, growing to 1024 elsewhere
+    from_cpu, from_gpu = (PSROConfig().resolved(ENV, 8, b) for b in ("cpu", "gpu"))
+    assert (from_cpu.eval_chunk, from_cpu.eval_max_chunk) == (16, 16)
+    assert (from_gpu.eval_chunk, from_gpu.eval_max_chunk) == (64, 1024)
+    assert PSROConfig(eval_max_chunk=8).resolved(ENV, 8, "gpu").eval_max_chunk == 64
     with pytest.raises(ValueError, match="eval_max_chunk must be >= 1"):
         _built("psro", algo_options=("eval_max_chunk=0",))
     with pytest.raises(ValueError, match="expected an integer"):

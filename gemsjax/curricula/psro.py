@@ -244,15 +244,17 @@ class PSROConfig:
     made."""
     eval_max_chunk: int | None = None
     """Library slots of the widest evaluation call: the filled library is played in
-    calls of chunk x 2**i slots up to this many, the widest first (fewer
-    sequential games for the same games, module docstring). None: ``eval_chunk``
-    (every call one chunk)."""
+    calls of chunk x 2**i slots up to this many, the widest first (the same games
+    in fewer sequential calls, module docstring). None: ``eval_chunk`` on a CPU
+    (wider calls were no faster there), 1024 on an accelerator (a 700-slot row of
+    10 Pong seeds 21% faster on an H200, docs/performance.md)."""
 
     def resolved(self, env, num_scenarios: int, backend: str) -> PSROConfig:
         del num_scenarios
         chunk = self.eval_chunk if self.eval_chunk is not None else (16 if backend == "cpu" else 64)
         match = self.match_times or env.defaults.psro_match_times
-        widest = max(self.eval_max_chunk or chunk, chunk)
+        widest = self.eval_max_chunk or (chunk if backend == "cpu" else 1024)
+        widest = max(widest, chunk)
         return dataclasses.replace(self, match_times=match, eval_chunk=chunk, eval_max_chunk=widest)
 
     def check(self) -> None:
