@@ -181,7 +181,7 @@ class TrainConfig:
     a loop whose trip count depends on the step (on a GPU such a loop reads its
     count back to the host at every step). The same training bit for bit. None:
     "carry" on a CPU (about 17% less training time at Pong's defaults), "gather"
-    elsewhere (docs/performance.md)."""
+    elsewhere (on an H200 "carry" took 6% more, docs/performance.md)."""
     snapshot_every: int | None = None
     """Save every seed's ego actor into snapshots/ each time this many env steps
     per seed have passed (at the end of the chunk that crosses the mark), for the
