@@ -20,21 +20,21 @@ the Nash mixture of the meta-game over the opponent library.
   slots takes ``floor(size / eval_max_chunk)`` calls of the largest size, at most
   one of each size between and two of the smallest (with ``eval_max_chunk ==
   eval_chunk``, ``ceil(size / eval_chunk)`` calls of one size). Fewer, wider calls
-  play the same games in fewer sequential episodes, which is what a latency-bound
-  accelerator pays for. (Vmapped over seeds, each size's loop runs until every seed
-  is done; finished seeds' rows are left as they are.) A call that would pass the
-  capacity is shifted back to end at the last slot (its first slots are played
-  twice; the later result is kept). Within a call the opponent of game ``(j, k)`` is
-  slot ``j``'s actor, applied with a vmap over the call's stacked parameters (no
-  per-game copy). Games against empty slots of the last call and against itself are
-  played (static shapes) but not used. The ``psi`` of game ``(j, k)`` is the same
-  for any call sizes (drawn for the whole capacity, then sliced); call 0 plays with
-  the evaluation key itself, call ``c > 0`` with ``fold_in(key, c)``. That matters
-  only for games whose reset or step draws from its key (SimpleAdversary's goal
-  landmark): there a call past the first draws differently from one call over all
-  slots (same distribution); call 0, and so a library within one call, gives exactly
-  the games of one all-slot call (JAX's default partitionable threefry: ``split(key,
-  n)[i]`` does not depend on ``n``).
+  play the same games in fewer sequential episodes and wider batches (21% less time
+  for a 700-slot row on an H200, docs/performance.md). (Vmapped over seeds, each
+  size's loop runs until every seed is done; finished seeds' rows are left as they
+  are.) A call that would pass the capacity is shifted back to end at the last slot
+  (its first slots are played twice; the later result is kept). Within a call the
+  opponent of game ``(j, k)`` is slot ``j``'s actor, applied with a vmap over the
+  call's stacked parameters (no per-game copy). Games against empty slots of the
+  last call and against itself are played (static shapes) but not used. The ``psi``
+  of game ``(j, k)`` is the same for any call sizes (drawn for the whole capacity,
+  then sliced); call 0 plays with the evaluation key itself, call ``c > 0`` with
+  ``fold_in(key, c)``. That matters only for games whose reset or step draws from
+  its key (SimpleAdversary's goal landmark): there a call past the first draws
+  differently from one call over all slots (same distribution); call 0, and so a
+  library within one call, gives exactly the games of one all-slot call (JAX's
+  default partitionable threefry: ``split(key, n)[i]`` does not depend on ``n``).
 - **Meta-solver**: regret matching+ on the masked matrix (``psro_solver_iters``
   iterations in ``lax.scan``), returning the linearly weighted average strategy.
   By symmetry of the game both players' iterates coincide, so one population's
@@ -239,9 +239,8 @@ class PSROConfig:
     """Library slots of the smallest evaluation call (chunk x match_times games at
     once); the calls stop after the last filled slot, so the evaluation cost grows
     with the filled library, in steps of this many slots. None: 16 on a CPU, where
-    the games are compute-bound, 64 on an accelerator, where one wide call costs
-    about what a narrow one does (docs/performance.md); fixed when the run is
-    made."""
+    the games are compute-bound, 64 on an accelerator (docs/performance.md); fixed
+    when the run is made."""
     eval_max_chunk: int | None = None
     """Library slots of the widest evaluation call: the filled library is played in
     calls of chunk x 2**i slots up to this many, the widest first (the same games
