@@ -128,6 +128,19 @@ class TrainConfig:
     there. A pool smaller than the population plays the queue in a random order
     drawn each generation (which scenarios go unplayed is then chance, not their
     index). 0 epoch steps: must be unset."""
+    checkpoint_steps: int | None = None
+    """With --epoch-steps 0: trained env steps per seed between checkpoints into
+    the library, apart from the generations. The ego's actor joins the library at
+    the end of each rollout that reaches a multiple of it, so a generation (one
+    whole episode limit of every scenario) may write several, and the next
+    population draws from all of them; this is the schedule of the authors'
+    published code (docs/training.md), which saves a checkpoint every fixed
+    number of steps and makes the next population once every scenario of the
+    current one has been played. Must be at least one rollout's env steps
+    (rollout_len x scenarios x envs-per-scenario). None: one checkpoint a
+    generation, at its end. Methods whose update reads the generation's one new
+    checkpoint (PSRO, MAESTRO, gems_nogenetic) refuse it, and so does
+    --epoch-steps N > 0 (a checkpoint with each generation there)."""
     mutation_rate: float = 0.1
     """Probability that a child is crossed with a random scenario (Table 9)."""
     genopt_rows: int = 16
@@ -321,7 +334,12 @@ def identity(config: TrainConfig) -> dict[str, Any]:
 
 def library_slots(config: TrainConfig) -> int:
     """Checkpoints a run adds to its library: the initial policy, then one per
-    epoch (generation). A library of this capacity never overwrites one."""
+    epoch (generation), or with --checkpoint-steps one per multiple of it that a
+    rollout's end reaches (the rollouts tile the run, each at most one interval
+    long, so every multiple up to the run's last step is reached once). A library
+    of this capacity never overwrites one."""
+    if config.checkpoint_steps:
+        return config.num_epochs * config.steps_per_epoch // config.checkpoint_steps + 1
     return config.num_epochs + 1
 
 
@@ -566,6 +584,7 @@ def _check(c: TrainConfig, env) -> None:
         "episode; raise --rollout-len or --rollouts-per-epoch, or give --epoch-steps "
         "(generations of a pool of envs, whose episodes run on across them)",
     )
+    _check_checkpoint_steps(c, need)
     need(0.0 <= c.mutation_rate <= 1.0, f"--mutation-rate must be in [0, 1], got {c.mutation_rate}")
     need(c.genopt_rows >= 1, f"--genopt-rows must be >= 1, got {c.genopt_rows}")
     _check_genopt_grad(c, env, need)
@@ -595,6 +614,33 @@ def _check(c: TrainConfig, env) -> None:
         _check_sac(c, need)
     else:
         _check_ppo(c, spec, need)
+
+
+def _check_checkpoint_steps(c: TrainConfig, need) -> None:
+    cs = c.checkpoint_steps
+    if cs is None:
+        return
+    need(
+        not isinstance(cs, bool) and isinstance(cs, int) and cs >= 1,
+        f"--checkpoint-steps must be an integer >= 1 (or unset: one a generation), got {cs!r}",
+    )
+    need(
+        not c.epoch_steps,
+        f"--checkpoint-steps {cs:,} needs --epoch-steps 0 (whole-episode generations); "
+        f"with --epoch-steps {c.epoch_steps:,} each generation writes its checkpoint",
+    )
+    need(
+        not curricula.method(c.algo).checkpoint_per_generation,
+        f"--checkpoint-steps: {c.algo}'s update reads the one checkpoint each generation "
+        "writes; leave it unset for this method",
+    )
+    rollout = c.rollout_len * c.population_envs
+    need(
+        cs >= rollout,
+        f"--checkpoint-steps {cs:,} is shorter than a rollout ({c.rollout_len} steps x "
+        f"{c.population_envs} envs = {rollout:,} env steps), the most often a checkpoint "
+        "can be written",
+    )
 
 
 def _check_ppo(c: TrainConfig, spec, need) -> None:

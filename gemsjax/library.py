@@ -45,6 +45,22 @@ def add(library: Library, actor_params) -> Library:
     )
 
 
+def add_if(library: Library, actor_params, due: jax.Array) -> Library:
+    """``add(library, actor_params)`` where ``due`` (a bool scalar) holds, else
+    ``library``; one slot is written either way (the old row back when not due),
+    so under a vmap over seeds no select over the whole buffer is made."""
+    slot = library.added % library.capacity
+    params = jax.tree.map(
+        lambda buf, x: buf.at[slot].set(jnp.where(due, x, buf[slot])), library.params, actor_params
+    )
+    step = due.astype(jnp.int32)
+    return Library(
+        params,
+        jnp.minimum(library.size + step, library.capacity),
+        library.added + step,
+    )
+
+
 def gather(library: Library, opponent: jax.Array):
     """Parameters for opponent genes ``opponent`` (any shape; 0, GenOpt, maps to slot
     0, whose result the caller discards)."""

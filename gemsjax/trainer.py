@@ -309,16 +309,20 @@ def _transitions(explorer, seats, step, obs, ego_obs, action, ego_reward, weight
     )
 
 
-def _end_generation(learner: Learner, ts: TrainState, key, sc, ls, stats, per_scenario, **ended):
+def _end_generation(
+    learner: Learner, ts: TrainState, key, sc, ls, lib, stats, per_scenario, **ended
+):
     """A generation's end, the same for both layouts: the ego's actor joins the
-    library, the curriculum makes the next population from the ``per_scenario``
+    library ``lib`` (unless ``--checkpoint-steps`` wrote the generation's
+    checkpoints already), the curriculum makes the next population from the ``per_scenario``
     results (outcome, regret, init_value, episodes, steps: as
     :class:`EpochResults`) and the metrics row is made. ``ended``: the episodes
     that ended, scalars (``wins``, ``losses``, ``episodes``, ``carried``) and
     their summed ego return (``return_sum``). Returns the library, the
     curriculum state, the env-step counter and the metrics."""
     cfg, cur = learner.config, learner.curriculum
-    lib = library.add(ts.library, ls.params["actor"])
+    if not cfg.checkpoint_steps:
+        lib = library.add(lib, ls.params["actor"])
     results = EpochResults(**per_scenario, library=lib, params=ls.params)
     new_cur = cur.update(key, ts.curriculum, results)
     wins, losses, episodes = ended["wins"], ended["losses"], ended["episodes"]
@@ -395,7 +399,7 @@ def _epoch(learner: Learner, ts: TrainState):
         return (ls, env_steps, env_state, obs, t_ep, wins, losses, episodes, ret_sum), tr
 
     def rollout(carry, x):
-        ls, env_state, obs, t_ep, counts, regret_sum = carry
+        ls, lib, env_state, obs, t_ep, counts, regret_sum = carry
         k, r = x
         k_steps, k_upd = jax.random.split(k)
         step_keys = jax.random.split(k_steps, cfg.rollout_len)
@@ -408,14 +412,21 @@ def _epoch(learner: Learner, ts: TrainState):
         )
         ls, adv, stats = explorer.learn(k_upd, ls, tr, seats.ego(obs), env_steps)
         regret_sum = regret_sum + (jnp.maximum(adv, 0.0) * weight).sum((0, 2, 3))
-        return (ls, env_state, obs, t_ep, counts, regret_sum), stats
+        if cfg.checkpoint_steps:
+            # This generation's opponents were gathered at its start: a checkpoint
+            # written now is drawn from the next population on.
+            every = cfg.checkpoint_steps
+            due = (env_steps + vector_steps) // every > env_steps // every
+            lib = library.add_if(lib, ls.params["actor"], due)
+        return (ls, lib, env_state, obs, t_ep, counts, regret_sum), stats
 
     zeros_m = jnp.zeros((M,), jnp.float32)
     counts = [zeros_m, zeros_m, zeros_m, zeros_m]  # wins, losses, episodes, return sum
-    carry = (ts.learner, env_state, obs, jnp.zeros((M, E), jnp.int32), counts, zeros_m)
+    t0 = jnp.zeros((M, E), jnp.int32)
+    carry = (ts.learner, ts.library, env_state, obs, t0, counts, zeros_m)
     roll_keys = jax.random.split(k_roll, cfg.rollouts_per_epoch)
     index = jnp.arange(cfg.rollouts_per_epoch, dtype=jnp.int32)
-    (ls, _, _, _, counts, regret_sum), stats = jax.lax.scan(rollout, carry, (roll_keys, index))
+    (ls, lib, _, _, _, counts, regret_sum), stats = jax.lax.scan(rollout, carry, (roll_keys, index))
     wins, losses, episodes, ret_sum = counts
     per_scenario_episodes = jnp.maximum(episodes, 1.0)
     outcome = (wins - losses) / per_scenario_episodes  # mean G per scenario
@@ -423,7 +434,7 @@ def _epoch(learner: Learner, ts: TrainState):
     regret = regret_sum / (steps_per_scenario * jnp.maximum(ego_valid.sum(1), 1))
     per_scenario = dict(outcome=outcome, regret=regret, init_value=init_value, episodes=episodes)
     lib, new_cur, env_steps, metrics = _end_generation(
-        learner, ts, k_cur, sc, ls, stats, per_scenario,
+        learner, ts, k_cur, sc, ls, lib, stats, per_scenario,
         wins=wins.sum(), losses=losses.sum(), episodes=episodes.sum(),
         carried=jnp.zeros((), jnp.float32), return_sum=ret_sum.sum(),
     )  # fmt: skip
@@ -600,7 +611,7 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState, seed_axis: str | None = No
         outcome=outcome, regret=regret, init_value=init_value, episodes=episodes, steps=played
     )
     lib, new_cur, env_steps, metrics = _end_generation(
-        learner, ts, k_cur, sc, ls, stats, per_scenario,
+        learner, ts, k_cur, sc, ls, ts.library, stats, per_scenario,
         wins=wins_b.sum(), losses=losses_b.sum(), episodes=episodes_b.sum(),
         carried=episodes_b[M], return_sum=ret_sum,
     )  # fmt: skip

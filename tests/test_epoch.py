@@ -315,6 +315,11 @@ def test_epoch_sizes_follow_the_interval():
         (dict(epoch_steps=0, rollout_len=10, rollouts_per_epoch=2), "shorter than"),
         (dict(pool_envs=0), "--pool-envs must be an integer >= 1"),
         (dict(epoch_steps=0, pool_envs=10), "only a pool"),
+        (dict(checkpoint_steps=10_000), "--checkpoint-steps 10,000 needs --epoch-steps 0"),
+        (dict(epoch_steps=0, checkpoint_steps=0), "--checkpoint-steps must be an integer >= 1"),
+        (dict(epoch_steps=0, checkpoint_steps=9_999), "shorter than a rollout"),
+        (dict(epoch_steps=0, checkpoint_steps=10_000, algo="psro"), "psro's update reads"),
+        (dict(epoch_steps=0, checkpoint_steps=10_000, algo="maestro"), "maestro's update"),
     ],
 )
 def test_bad_epoch_settings(change, message):
@@ -477,3 +482,91 @@ def test_the_pool_trains_the_same_with_carried_or_gathered_opponent_rows():
         np.testing.assert_array_equal(a, b)
     metrics = gathered[1]
     assert np.asarray(metrics.episodes).sum() > 12  # episodes ended, envs took new scenarios
+
+
+def test_checkpoint_steps_count_the_library_slots():
+    volley = resolve(TrainConfig(env="volley", steps=2_000_000, epoch_steps=0))
+    assert volley.steps_per_epoch == 60_000 and volley.num_epochs == 34
+    assert volley.library_capacity == 35  # the initial policy and one a generation
+    paper = resolve(dataclasses.replace(volley, checkpoint_steps=10_000, library_capacity=None))
+    assert paper.library_capacity == 34 * 60_000 // 10_000 + 1 == 205
+    # Not a multiple of the rollouts (1e4 steps each): one at each rollout that reaches one.
+    odd = resolve(dataclasses.replace(volley, checkpoint_steps=25_000, library_capacity=None))
+    assert odd.library_capacity == 34 * 60_000 // 25_000 + 1
+
+
+def _checkpointed_run(checkpoint_steps, epochs):
+    # Pong, 4 scenarios x 1 env, 6 rollouts of 50 steps a generation (200 env steps
+    # a rollout), two seeds vmapped; GenOpt never drawn, so every population's
+    # opponents are checkpoints and a written one changes the next generation.
+    cfg = resolve(
+        tiny_config(
+            rollout_len=50,
+            rollouts_per_epoch=None,
+            steps=4 * 300 * epochs,
+            num_seeds=2,
+            library_capacity=None,
+            checkpoint_steps=checkpoint_steps,
+            genopt_prob=0.0,
+            algo="fsp",
+        )
+    )
+    learner = trainer.make_learner(cfg)
+    states = trainer.init_states(learner, range(2))
+    states, metrics = trainer.make_chunk(learner, epochs).lower(states).compile()(states)
+    return cfg, jax.device_get((states, metrics))
+
+
+def _entry(tree, slot):
+    """Library entry ``slot`` of every seed, flat: ``[seeds, parameters]``."""
+    return np.concatenate(
+        [np.asarray(x)[:, slot].reshape(len(x), -1) for x in jax.tree.leaves(tree)], 1
+    )
+
+
+def _distance(a, b):
+    # Relative, per seed. Programs that differ in what they write round a few
+    # parameters differently in the last bits (about 1e-7); a rollout apart, the
+    # tiny network's entries differ by one PPO update (about 3e-4).
+    return (np.linalg.norm(a - b, axis=1) / np.linalg.norm(b, axis=1)).max()
+
+
+def test_checkpoint_steps_write_the_actor_at_the_rollouts_that_reach_them():
+    # Within the first generation the opponents are the ones drawn at its start,
+    # whatever is written: a checkpoint every rollout (200 steps) is the reference,
+    # and a run checkpointing every 400 or 500 steps holds the reference's entries
+    # of the rollouts that reach a multiple (ends at 400, 800, 1200; at 600, 1000).
+    ref_cfg, (ref, _) = _checkpointed_run(200, 1)
+    assert ref_cfg.library_capacity == 7
+    np.testing.assert_array_equal(ref.library.added, [7, 7])
+    np.testing.assert_array_equal(ref.library.size, [7, 7])
+    for every, rollouts in ((400, [2, 4, 6]), (500, [3, 5])):
+        cfg, (st, metrics) = _checkpointed_run(every, 1)
+        assert cfg.library_capacity == 1200 // every + 1
+        np.testing.assert_array_equal(st.library.added, [1 + len(rollouts)] * 2)
+        np.testing.assert_array_equal(metrics.library_size[:, -1], [1 + len(rollouts)] * 2)
+        np.testing.assert_array_equal(_entry(st.library.params, 0), _entry(ref.library.params, 0))
+        for slot, r in enumerate(rollouts, start=1):
+            entry = _entry(st.library.params, slot)
+            assert _distance(entry, _entry(ref.library.params, r)) < 1e-5, (every, slot, r)
+            assert _distance(entry, _entry(ref.library.params, r - 1)) > 1e-4, (every, slot, r)
+    # The last rollout reached a multiple of 400: that entry is the actor the
+    # generation ends with. Unset: one checkpoint a generation, the same actor.
+    actor = np.concatenate(
+        [np.asarray(x).reshape(2, -1) for x in jax.tree.leaves(st.learner.params["actor"])], 1
+    )
+    assert _distance(_entry(ref.library.params, 6), actor) < 1e-5
+    cfg, (st, _) = _checkpointed_run(None, 1)
+    np.testing.assert_array_equal(st.library.added, [2, 2])
+    assert _distance(_entry(st.library.params, 1), _entry(ref.library.params, 6)) < 1e-5
+
+
+def test_checkpoint_steps_over_generations_fill_the_library_once_each():
+    # Two generations at a checkpoint every 400 steps: 7 entries, each written
+    # once (none twice, none skipped at the generation's end), every one distinct.
+    cfg, (st, metrics) = _checkpointed_run(400, 2)
+    assert cfg.library_capacity == 7
+    np.testing.assert_array_equal(st.library.added, [7, 7])
+    np.testing.assert_array_equal(metrics.library_size, [[4, 7], [4, 7]])  # [seed, epoch]
+    entries = [_entry(st.library.params, i) for i in range(7)]
+    assert min(_distance(entries[i], entries[j]) for i in range(7) for j in range(i)) > 1e-4

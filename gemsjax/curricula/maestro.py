@@ -435,6 +435,7 @@ def level_replay(config: LevelReplayConfig, ctx: Context, coplayer: bool) -> Lev
     LevelReplayConfig,
     summary="MAESTRO: a regret buffer of psi per co-player, co-players by regret and "
     "staleness, robust PLR (only replayed levels train)",
+    checkpoint_per_generation=True,
 )
 def build(config: LevelReplayConfig, ctx: Context) -> LevelReplay:
     return level_replay(config, ctx, coplayer=True)

@@ -271,6 +271,7 @@ class PSROConfig:
     "psro",
     PSROConfig,
     summary="PSRO: payoff matrix between checkpoints, regret-matching Nash mixture",
+    checkpoint_per_generation=True,
 )
 def build(config: PSROConfig, ctx: Context) -> PSRO:
     return PSRO(
