@@ -17,6 +17,8 @@
 #   benchmarks/gpu_suite.sh pool20m50  # GEMS with 50 scenarios against pool20's baselines
 #   benchmarks/gpu_suite.sh pool20ring # pool20 with a library ring of RING (default 16) checkpoints
 #   benchmarks/gpu_suite.sh sacrr      # FSP, GC+FSP, GEMS on SAC (ratio 1) and PPO, 1e6 steps x 5 seeds
+#   benchmarks/gpu_suite.sh volley10   # Volley, 4 methods x 10 seeds x 7e6, the defaults (1e4-step generations)
+#   benchmarks/gpu_suite.sh volley10w  # the same with whole-episode generations, a checkpoint every 1e4 steps
 #   benchmarks/gpu_suite.sh pong1 sac pong6
 #
 # Run from the repository root with the package importable (pip install -e . or
@@ -128,6 +130,20 @@ part_pool20ring() {
     --jobs "${JOBS:-1}" --out "$out/pool20-ring$ring" --train-args "--pool-envs 20 --rollout-len 500"
 }
 
+# Volley at the paper's budget and seeds (7e6 trained env steps x 10), PPO, the
+# four methods that take either schedule (PSRO and MAESTRO read one checkpoint a
+# generation): the defaults (a generation every 1e4 steps on a pool of 200), and
+# whole-episode generations with a checkpoint every 1e4 steps (the authors'
+# code's schedule, docs/training.md). Each in a folder of its own; resumable.
+volley10() {
+  timeout "$limit" python benchmarks/reproduce.py --env volley --methods gems spdl_fsp gc_fsp fsp \
+    --seeds 10 --interim-marks 4 --interim-games 50 --jobs "${JOBS:-2}" "$@"
+}
+part_volley10() { volley10 --out "$out/volley10"; }
+part_volley10w() {
+  volley10 --out "$out/volley10w" --train-args "--epoch-steps 0 --checkpoint-steps 10000"
+}
+
 # The learner's effect on the ranking: FSP, GC+FSP and GEMS trained with SAC at
 # the paper's ratio (one gradient step per env step, Table 8) and with PPO, 1e6
 # trained env steps x 5 seeds (a seventh of the budget: SAC's sequential updates
@@ -146,7 +162,7 @@ mkdir -p "$out"
 rc=0
 for part in "$@"; do
   if ! declare -F "part_$part" >/dev/null; then
-    echo "unknown part: $part (acm, batches, psro, pong1, pong1w, pong1c, pong1r, pong1u, pong1g, sac, sacrr, pong6, pool20, pool20m50, pool20ring)" >&2
+    echo "unknown part: $part (acm, batches, psro, pong1, pong1w, pong1c, pong1r, pong1u, pong1g, sac, sacrr, volley10, volley10w, pong6, pool20, pool20m50, pool20ring)" >&2
     exit 2
   fi
   echo "== $part ($(date -u +%H:%M:%S), $cores cores)"
