@@ -355,3 +355,23 @@ def test_genopt_probability_is_checked_before_compiling():
     old = json.loads(TrainConfig().to_json())
     del old["genopt_prob"]
     assert TrainConfig.from_dict(old).genopt_prob is None
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    capacity=st.integers(1, 5),
+    dues=st.lists(st.booleans(), min_size=1, max_size=9),
+)
+def test_add_if_is_add_when_due_and_nothing_otherwise(capacity, dues):
+    # A ring of `capacity` one-number checkpoints, written by a sequence of due
+    # flags: against a NumPy ring that appends only the due ones.
+    lib = library.init_library({"w": jnp.zeros((2,))}, capacity)
+    ring, added = np.zeros((capacity, 2)), 1
+    add_if = jax.jit(library.add_if)
+    for i, due in enumerate(dues, start=1):
+        lib = add_if(lib, {"w": jnp.full((2,), float(i))}, jnp.asarray(due))
+        if due:
+            ring[added % capacity] = i
+            added += 1
+    np.testing.assert_array_equal(np.asarray(lib.params["w"]), ring)
+    assert int(lib.added) == added and int(lib.size) == min(added, capacity)
