@@ -161,15 +161,15 @@ class TrainConfig:
     every checkpoint grows with the budget when --resume --steps extends the run;
     one that holds fewer is announced with a warning before training."""
     genopt_prob: float | None = 0.5
-    """Probability that a random scenario's opponent is GenOpt, the rest uniform
-    over the library's filled checkpoints: wherever scenarios are drawn at random
-    (GEMS's first population and mutation partners, gems_nogenetic's new levels).
-    None: uniform over GenOpt and the checkpoints, GenOpt's share 1/(size + 1),
-    falling as the library fills. The paper states no prior; 0.5 is what the
-    uniform draw gives at the start (a library of the initial policy alone, so
-    the first population is drawn the same), and it stays there, so GenOpt's
-    inflow through mutation does not fade to 1/(size + 1) (under 1% past 100
-    generations with a library of every checkpoint) and its share of the
+    """Probability that a random scenario's opponent is GenOpt, the rest uniform over
+    the library's filled checkpoints: wherever scenarios are drawn at random (GEMS's
+    first population and mutation partners, gems_nogenetic's new levels). None:
+    uniform over GenOpt and the checkpoints, GenOpt's share 1/(size + 1), falling as
+    the library fills, as the authors' published code draws it. The paper states no
+    prior; 0.5 is what the uniform draw gives at the start (a library of the initial
+    policy alone, so the first population is drawn the same), and it stays there, so
+    GenOpt's inflow through mutation does not fade to 1/(size + 1) (under 1% past
+    100 generations with a library of every checkpoint) and its share of the
     population is left to selection. Methods without GenOpt (gems_nogenopt, the
     baselines) never draw it."""
     devices: int | None = None
