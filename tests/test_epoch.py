@@ -570,3 +570,32 @@ def test_checkpoint_steps_over_generations_fill_the_library_once_each():
     np.testing.assert_array_equal(metrics.library_size, [[4, 7], [4, 7]])  # [seed, epoch]
     entries = [_entry(st.library.params, i) for i in range(7)]
     assert min(_distance(entries[i], entries[j]) for i in range(7) for j in range(i)) > 1e-4
+
+
+def test_checkpoint_steps_resume_matches_uninterrupted_run(tmp_path):
+    # Three checkpoints a generation (4 scenarios, 6 rollouts of 200 env steps),
+    # four generations, stopped after one and resumed: the same state, library
+    # files included, and metrics. The capacity is given (the 13 checkpoints of
+    # the whole run), so both runs compile the same shapes; a library that grows
+    # on resume is test_library's.
+    base = tiny_config(
+        rollout_len=50,
+        rollouts_per_epoch=None,
+        steps=4 * 300 * 4,
+        library_capacity=13,
+        checkpoint_steps=400,
+        epochs_per_chunk=1,
+    )
+    full = train(dataclasses.replace(base, out=str(tmp_path / "full")))
+    part = train(dataclasses.replace(base, out=str(tmp_path / "part"), steps=base.steps // 4))
+    train(dataclasses.replace(base, resume=str(part), steps=base.steps))
+    cfg = resolve(dataclasses.replace(base, out=str(full)))
+    assert cfg.library_capacity == 13
+    template = trainer.state_shapes(trainer.make_learner(cfg), [0])
+    a = checkpoint.load_checkpoint(full, cfg, template)
+    b = checkpoint.load_checkpoint(part, cfg, template)
+    assert int(a.library.added[0]) == 13
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    rows = _rows(full)
+    assert rows == _rows(part) and [r["library_size"] for r in rows] == [4, 7, 10, 13]
