@@ -36,24 +36,19 @@ def init_library(actor_params, capacity: int) -> Library:
 
 
 def add(library: Library, actor_params) -> Library:
-    slot = library.added % library.capacity
-    params = jax.tree.map(lambda buf, x: buf.at[slot].set(x), library.params, actor_params)
-    return Library(
-        params,
-        jnp.minimum(library.size + 1, library.capacity),
-        library.added + 1,
-    )
+    """``library`` with ``actor_params`` in its next slot (the oldest, once full)."""
+    return add_if(library, actor_params, jnp.asarray(True))
 
 
 def add_if(library: Library, actor_params, due: jax.Array) -> Library:
-    """``add(library, actor_params)`` where ``due`` (a bool scalar) holds, else
-    ``library``; one slot is written either way (the old row back when not due),
-    so under a vmap over seeds no select over the whole buffer is made."""
+    """:func:`add` where ``due`` (a bool scalar) holds, else ``library``; one slot
+    is written either way (the old row back when not due), so under a vmap over
+    seeds no select over the whole buffer is made."""
     slot = library.added % library.capacity
     params = jax.tree.map(
         lambda buf, x: buf.at[slot].set(jnp.where(due, x, buf[slot])), library.params, actor_params
     )
-    step = due.astype(jnp.int32)
+    step = jnp.asarray(due).astype(jnp.int32)
     return Library(
         params,
         jnp.minimum(library.size + step, library.capacity),
