@@ -207,14 +207,11 @@ def tracking_action(obs: jax.Array, gain: float = 20.0) -> jax.Array:
     return jnp.clip(gain * (obs[..., 1:2] - obs[..., 4:5]), -1.0, 1.0)
 
 
-
-
 SURROGATE_MARGIN_WEIGHT = 0.5
 """Weight of each paddle crossing's miss margin in the surrogate."""
 SURROGATE_MARGIN_SCALE = 0.1
 """Miss margins pass through ``tanh(margin / SURROGATE_MARGIN_SCALE)`` (a paddle
 half-height), so a far miss saturates and a near one has the steepest slope."""
-
 
 
 def pong_surrogate(w: float) -> Surrogate:

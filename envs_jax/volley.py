@@ -319,8 +319,6 @@ def tracking_action(
     return jnp.stack([move, jump], axis=-1)
 
 
-
-
 SURROGATE_DENSE_WEIGHT = 0.01
 """The surrogate's default tracking weight: over a 300-step episode the smooth
 part is then of the order of the +-1 point."""

@@ -52,7 +52,7 @@ def test_games_of_the_extras_name_their_extra(tmp_path):
         "    try:\n"
         "        envs_jax.make(name)\n"
         "    except ImportError as e:\n"
-        "        assert f\"gemsjax[{extra}]\" in str(e), e\n"
+        '        assert f"gemsjax[{extra}]" in str(e), e\n'
         "    else:\n"
         "        raise AssertionError(name + ' made without its backend')\n"
         "print('ok')"

@@ -41,7 +41,6 @@ SPEC = genome.GenomeSpec.from_env_spec(ENV.spec)
 ACTOR = Actor(1, (16, 16))
 
 
-
 # Every method on Pong; on the other games GEMS (its genome) and each method whose
 # rules touch the game once: PSRO's and GC's own matches (SimpleAdversary's three
 # players, Volley's), MAESTRO's levels and SPDL's gene distribution (SimpleAdversary's
@@ -200,9 +199,7 @@ def test_psro_payoff_row_matches_direct_play():
     slots = jnp.repeat(jnp.arange(cap), k)
     opp = evaluation.batched_actor_policy(ACTOR, jax.tree.map(lambda b: b[slots], lib.params))
     ego = evaluation.actor_policy(ACTOR, params[2])
-    direct = compiled(lambda p, kk: evaluation.play(ENV, ego, opp, p, kk), psi, k_play)(
-        psi, k_play
-    )
+    direct = compiled(lambda p, kk: evaluation.play(ENV, ego, opp, p, kk), psi, k_play)(psi, k_play)
     row = np.asarray(direct.outcome).reshape(cap, k).mean(-1)
     np.testing.assert_allclose(m[2, :2], row[:2], atol=1e-6)
     # Seats balanced: the role gene alternates within each slot's games.

@@ -479,9 +479,7 @@ def test_reproduce_retries_a_method_the_watchdog_stopped(tmp_path, monkeypatch):
         (tmp_path / ckpt.CONFIG).write_text("{}")
         return codes[len(calls) - 1]
 
-    monkeypatch.setattr(
-        reproduce, "launch", lambda argv, *_: launch(argv, [run.WATCHDOG_EXIT, 0])
-    )
+    monkeypatch.setattr(reproduce, "launch", lambda argv, *_: launch(argv, [run.WATCHDOG_EXIT, 0]))
     assert reproduce.train_method(args, "fsp", tmp_path, print) == 0.0
     assert calls[0][:2] == ["--env", "pong"] and calls[1][:2] == ["--resume", str(tmp_path)]
     calls.clear()
