@@ -12,6 +12,7 @@
 #   benchmarks/gpu_suite.sh pong1g     # the defaults with while loops in CUDA graphs
 #   benchmarks/gpu_suite.sh psro       # PSRO's payoff row at 64-700 filled slots, 10 seeds, per call plan
 #   benchmarks/gpu_suite.sh sac        # GEMS+SAC against SAC's updates alone and the anchor
+#   benchmarks/gpu_suite.sh pong10w    # FSP, GC+FSP, GEMS x 10 seeds of Pong, the authors' code's schedule
 #   benchmarks/gpu_suite.sh pong6      # six methods x 10 seeds of Pong, 3 at a time (wall time)
 #   benchmarks/gpu_suite.sh pool20     # FSP, GC+FSP, GEMS x 10 seeds on a pool of 20 envs
 #   benchmarks/gpu_suite.sh pool20m50  # GEMS with 50 scenarios against pool20's baselines
@@ -144,6 +145,15 @@ part_volley10w() {
   volley10 --out "$out/volley10w" --train-args "--epoch-steps 0 --checkpoint-steps 10000"
 }
 
+# Pong at the paper's budget and seeds on the authors' code's schedule
+# (whole-episode generations, a checkpoint every 1e4 steps), the three methods
+# that take it and that Pong's whole-episode runs compared. Resumable.
+part_pong10w() {
+  timeout "$limit" python benchmarks/reproduce.py --env pong --methods fsp gc_fsp gems \
+    --seeds 10 --interim-marks 4 --interim-games 50 --jobs "${JOBS:-3}" --out "$out/pong10w" \
+    --train-args "--epoch-steps 0 --checkpoint-steps 10000"
+}
+
 # The learner's effect on the ranking: FSP, GC+FSP and GEMS trained with SAC at
 # the paper's ratio (one gradient step per env step, Table 8) and with PPO, 1e6
 # trained env steps x 5 seeds (a seventh of the budget: SAC's sequential updates
@@ -162,7 +172,7 @@ mkdir -p "$out"
 rc=0
 for part in "$@"; do
   if ! declare -F "part_$part" >/dev/null; then
-    echo "unknown part: $part (acm, batches, psro, pong1, pong1w, pong1c, pong1r, pong1u, pong1g, sac, sacrr, volley10, volley10w, pong6, pool20, pool20m50, pool20ring)" >&2
+    echo "unknown part: $part (acm, batches, psro, pong1, pong1w, pong1c, pong1r, pong1u, pong1g, sac, sacrr, volley10, volley10w, pong10w, pong6, pool20, pool20m50, pool20ring)" >&2
     exit 2
   fi
   echo "== $part ($(date -u +%H:%M:%S), $cores cores)"
