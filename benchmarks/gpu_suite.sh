@@ -13,6 +13,8 @@
 #   benchmarks/gpu_suite.sh psro       # PSRO's payoff row at 64-700 filled slots, 10 seeds, per call plan
 #   benchmarks/gpu_suite.sh sac        # GEMS+SAC against SAC's updates alone and the anchor
 #   benchmarks/gpu_suite.sh pong10w    # FSP, GC+FSP, GEMS x 10 seeds of Pong, the authors' code's schedule
+#   benchmarks/gpu_suite.sh volley10e  # all six methods x 10 seeds of Volley, whole-episode generations
+#   benchmarks/gpu_suite.sh sa5        # all six methods x 5 seeds of SimpleAdversary at the paper's 3.5e6
 #   benchmarks/gpu_suite.sh pong6      # six methods x 10 seeds of Pong, 3 at a time (wall time)
 #   benchmarks/gpu_suite.sh pool20     # FSP, GC+FSP, GEMS x 10 seeds on a pool of 20 envs
 #   benchmarks/gpu_suite.sh pool20m50  # GEMS with 50 scenarios against pool20's baselines
@@ -145,6 +147,20 @@ part_volley10w() {
   volley10 --out "$out/volley10w" --train-args "--epoch-steps 0 --checkpoint-steps 10000"
 }
 
+# Volley at the paper's budget and seeds with whole-episode generations for all
+# six methods (PSRO and MAESTRO take this layout, not --checkpoint-steps).
+part_volley10e() {
+  timeout "$limit" python benchmarks/reproduce.py --env volley --seeds 10 --interim-marks 4 \
+    --interim-games 50 --jobs "${JOBS:-3}" --out "$out/volley10e" --train-args "--epoch-steps 0"
+}
+
+# SimpleAdversary at the paper's budget (3.5e6 steps) and seeds (5), all six
+# methods at the defaults (a 5,000-step generation is one episode a scenario).
+part_sa5() {
+  timeout "$limit" python benchmarks/reproduce.py --env simple_adversary --seeds 5 --interim-marks 4 \
+    --interim-games 50 --jobs "${JOBS:-3}" --out "$out/sa5"
+}
+
 # Pong at the paper's budget and seeds on the authors' code's schedule
 # (whole-episode generations, a checkpoint every 1e4 steps), the three methods
 # that take it and that Pong's whole-episode runs compared. Resumable.
@@ -167,12 +183,12 @@ part_sacrr() {
   done
 }
 
-[ "$#" -ge 1 ] || { sed -n 2,20p "$0"; exit 2; }
+[ "$#" -ge 1 ] || { sed -n "2,/^[^#]/{/^#/p}" "$0"; exit 2; }
 mkdir -p "$out"
 rc=0
 for part in "$@"; do
   if ! declare -F "part_$part" >/dev/null; then
-    echo "unknown part: $part (acm, batches, psro, pong1, pong1w, pong1c, pong1r, pong1u, pong1g, sac, sacrr, volley10, volley10w, pong10w, pong6, pool20, pool20m50, pool20ring)" >&2
+    echo "unknown part: $part (acm, batches, psro, pong1, pong1w, pong1c, pong1r, pong1u, pong1g, sac, sacrr, volley10, volley10w, volley10e, sa5, pong10w, pong6, pool20, pool20m50, pool20ring)" >&2
     exit 2
   fi
   echo "== $part ($(date -u +%H:%M:%S), $cores cores)"
