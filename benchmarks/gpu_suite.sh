@@ -13,7 +13,7 @@
 #   benchmarks/gpu_suite.sh psro       # PSRO's payoff row at 64-700 filled slots, 10 seeds, per call plan
 #   benchmarks/gpu_suite.sh sac        # GEMS+SAC against SAC's updates alone and the anchor
 #   benchmarks/gpu_suite.sh pong10w    # FSP, GC+FSP, GEMS x 10 seeds of Pong, the authors' code's schedule
-#   benchmarks/gpu_suite.sh volley10e  # all six methods x 10 seeds of Volley, whole-episode generations
+#   benchmarks/gpu_suite.sh volley10w6 # all six methods x 10 seeds of Volley, the authors' code's schedule
 #   benchmarks/gpu_suite.sh sa5        # all six methods x 5 seeds of SimpleAdversary at the paper's 3.5e6
 #   benchmarks/gpu_suite.sh pong6      # six methods x 10 seeds of Pong, 3 at a time (wall time)
 #   benchmarks/gpu_suite.sh pool20     # FSP, GC+FSP, GEMS x 10 seeds on a pool of 20 envs
@@ -147,11 +147,12 @@ part_volley10w() {
   volley10 --out "$out/volley10w" --train-args "--epoch-steps 0 --checkpoint-steps 10000"
 }
 
-# Volley at the paper's budget and seeds with whole-episode generations for all
-# six methods (PSRO and MAESTRO take this layout, not --checkpoint-steps).
-part_volley10e() {
+# Volley at the paper's budget and seeds on the authors' code's schedule, all six
+# methods (volley10w's four, PSRO and MAESTRO), in a folder of its own.
+part_volley10w6() {
   timeout "$limit" python benchmarks/reproduce.py --env volley --seeds 10 --interim-marks 4 \
-    --interim-games 50 --jobs "${JOBS:-3}" --out "$out/volley10e" --train-args "--epoch-steps 0"
+    --interim-games 50 --jobs "${JOBS:-3}" --out "$out/volley10w6" \
+    --train-args "--epoch-steps 0 --checkpoint-steps 10000"
 }
 
 # SimpleAdversary at the paper's budget (3.5e6 steps) and seeds (5), all six
@@ -188,7 +189,7 @@ mkdir -p "$out"
 rc=0
 for part in "$@"; do
   if ! declare -F "part_$part" >/dev/null; then
-    echo "unknown part: $part (acm, batches, psro, pong1, pong1w, pong1c, pong1r, pong1u, pong1g, sac, sacrr, volley10, volley10w, volley10e, sa5, pong10w, pong6, pool20, pool20m50, pool20ring)" >&2
+    echo "unknown part: $part (acm, batches, psro, pong1, pong1w, pong1c, pong1r, pong1u, pong1g, sac, sacrr, volley10, volley10w, volley10w6, sa5, pong10w, pong6, pool20, pool20m50, pool20ring)" >&2
     exit 2
   fi
   echo "== $part ($(date -u +%H:%M:%S), $cores cores)"

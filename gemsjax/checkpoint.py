@@ -641,6 +641,7 @@ def load_checkpoint(run_dir: Path, config: TrainConfig, template: Any):
     head, body = _read(path, "checkpoint", config)
     restored = _restore(path, "checkpoint", body, None)
     want = serialization.to_state_dict(template)
+    restored = _with_curriculum_added(restored, want)
     old, new = head.get("library_capacity"), config.library_capacity
     grow = isinstance(old, int) and isinstance(new, int) and old < new
     if "library" in head:
@@ -662,6 +663,21 @@ def load_checkpoint(run_dir: Path, config: TrainConfig, template: Any):
         return serialization.from_state_dict(template, restored)
     except Exception as e:
         raise RunError(f"{path}: checkpoint does not match this configuration ({e})") from None
+
+
+def _with_curriculum_added(restored, want):
+    """A PSRO or level-replay state saved before it counted the checkpoints it
+    has seen (``added``): at every save that count was the library's, as those
+    states were brought up to date with each checkpoint, so the library's fills it."""
+    cur, lib = (
+        restored.get(k) if isinstance(restored, dict) else None for k in ("curriculum", "library")
+    )
+    wanted = want.get("curriculum") if isinstance(want, dict) else None
+    if not (isinstance(cur, dict) and isinstance(lib, dict) and isinstance(wanted, dict)):
+        return restored
+    if "added" in wanted and "added" not in cur and "added" in lib:
+        return dict(restored, curriculum=dict(cur, added=lib["added"]))
+    return restored
 
 
 def _without_library(sd):

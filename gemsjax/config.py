@@ -138,9 +138,9 @@ class TrainConfig:
     number of steps and makes the next population once every scenario of the
     current one has been played. Must be at least one rollout's env steps
     (rollout_len x scenarios x envs-per-scenario). None: one checkpoint a
-    generation, at its end. Methods whose update reads the generation's one new
-    checkpoint (PSRO, MAESTRO, gems_nogenetic) refuse it, and so does
-    --epoch-steps N > 0 (a checkpoint with each generation there)."""
+    generation, at its end. Every method takes it (PSRO plays a payoff row for
+    each new checkpoint, MAESTRO opens a buffer for each); --epoch-steps N > 0
+    refuses it (a checkpoint with each generation there)."""
     mutation_rate: float = 0.1
     """Probability that a child is crossed with a random scenario (Table 9)."""
     genopt_rows: int = 16
@@ -628,11 +628,6 @@ def _check_checkpoint_steps(c: TrainConfig, need) -> None:
         not c.epoch_steps,
         f"--checkpoint-steps {cs:,} needs --epoch-steps 0 (whole-episode generations); "
         f"with --epoch-steps {c.epoch_steps:,} each generation writes its checkpoint",
-    )
-    need(
-        not curricula.method(c.algo).checkpoint_per_generation,
-        f"--checkpoint-steps: {c.algo}'s update reads the one checkpoint each generation "
-        "writes; leave it unset for this method",
     )
     rollout = c.rollout_len * c.population_envs
     need(

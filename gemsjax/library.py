@@ -61,3 +61,19 @@ def gather(library: Library, opponent: jax.Array):
     0, whose result the caller discards)."""
     slot = jnp.clip(opponent - 1, 0, library.capacity - 1)
     return jax.tree.map(lambda buf: buf[slot], library.params)
+
+
+def written_since(library: Library, since) -> tuple[jax.Array, jax.Array]:
+    """The slots the checkpoints after the first ``since`` went to: bool
+    ``[capacity]`` each, ``(written, replaced)``. ``written``: a checkpoint numbered
+    ``since .. added - 1`` (0-based) went there; ``replaced``: one of those
+    overwrote an older checkpoint (a ring past its capacity), so whatever was
+    learnt about the slot's old occupant is stale. A curriculum that keeps
+    per-slot state compares its last ``added`` with the library's now: a
+    generation may add several checkpoints (``--checkpoint-steps``) or none."""
+    cap = library.capacity
+    offset = (jnp.arange(cap) - since) % cap  # first write to each slot is since + offset
+    written = offset < library.added - since
+    first = since + offset
+    last = first + cap * ((library.added - 1 - first) // cap)
+    return written, written & (last >= cap)

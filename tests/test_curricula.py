@@ -6,12 +6,15 @@ trust region and KL penalty, GC parents, the ablation switches; MAESTRO's own ru
 are in test_maestro.py)."""
 
 import dataclasses
+import hashlib
 import json
+import shutil
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from flax import serialization
 from helpers import compiled, tiny_config
 from scipy import optimize, stats
 
@@ -184,7 +187,8 @@ def test_psro_payoff_row_matches_direct_play():
     lib, params = _library(cap, 3)
     state = cur.init(jax.random.PRNGKey(0), lib)
     prior = jnp.zeros((cap, cap)).at[0, 1].set(0.25).at[1, 0].set(-0.25)
-    state = state.replace(payoff=prior, eval_games=jnp.int32(100))
+    # The generation added the third checkpoint (slot 2).
+    state = state.replace(payoff=prior, eval_games=jnp.int32(100), added=jnp.int32(2))
     key = jax.random.PRNGKey(7)
     update = compiled(cur.update, key, state, _results(lib, 8))
     new = update(key, state, _results(lib, 8))
@@ -208,14 +212,43 @@ def test_psro_payoff_row_matches_direct_play():
     mix = np.asarray(new.mixture)
     assert abs(mix.sum() - 1) < 1e-5 and mix[3] == 0
     assert set(np.asarray(new.current.opponent)) <= {i + 1 for i in range(3) if mix[i] > 0}
-    # Ring wrap: the fifth checkpoint overwrites slot 0; its row and column are redone.
+    # Two checkpoints in one generation, the second wrapping the ring: the fourth
+    # fills slot 3, the fifth overwrites slot 0; each gets its row against the
+    # three other filled slots; the entries between slots 1 and 2 stay.
     lib2 = library.add(library.add(lib, params[0]), params[1])
     new2 = update(jax.random.PRNGKey(8), new, _results(lib2, 8))
     m2 = np.asarray(new2.payoff)
     np.testing.assert_allclose(m2, -m2.T)
-    np.testing.assert_array_equal(m2[1:, 1:], m[1:, 1:])
-    assert int(new2.eval_games) == int(new.eval_games) + 3 * k
-    assert float(cur.extra_steps(new2)) == (100 + 5 * k) * 300.0
+    np.testing.assert_array_equal(m2[1:3, 1:3], m[1:3, 1:3])
+    assert np.any(m2[3, :3] != 0) and int(new2.added) == 5
+    assert int(new2.eval_games) == int(new.eval_games) + 2 * 3 * k
+    assert float(cur.extra_steps(new2)) == (100 + 8 * k) * 300.0
+
+
+@pytest.mark.parametrize("algo", ["psro", "maestro"])
+def test_a_checkpoint_from_before_the_seen_count_resumes_as_it_would_have(algo, tmp_path):
+    # Curriculum states saved before they counted the checkpoints they had seen
+    # (no ``added``) resume with the library's count: the same run as from the
+    # file that has it.
+    cfg = _tiny(algo=algo, epochs=2, epochs_per_chunk=1)
+    part = train(dataclasses.replace(cfg, out=str(tmp_path / "new"), steps=cfg.steps // 2))
+    old = tmp_path / "old"
+    shutil.copytree(part, old)
+    path = old / checkpoint.CHECKPOINT
+    outer = serialization.msgpack_restore(path.read_bytes())
+    body = serialization.msgpack_restore(outer["body"])
+    assert "added" in body["curriculum"]
+    del body["curriculum"]["added"]
+    outer["body"] = serialization.msgpack_serialize(body)
+    outer["head"]["sha256"] = hashlib.sha256(outer["body"]).hexdigest()
+    path.write_bytes(serialization.msgpack_serialize(outer))
+    for run_dir in (part, old):
+        train(dataclasses.replace(cfg, resume=str(run_dir), steps=cfg.steps))
+    rcfg = resolve(dataclasses.replace(cfg, out=str(part)))
+    template = trainer.state_shapes(trainer.make_learner(rcfg), [0])
+    a, b = (checkpoint.load_checkpoint(d, rcfg, template) for d in (part, old))
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
 def test_psro_evaluation_stops_after_the_last_filled_chunk():

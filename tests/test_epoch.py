@@ -318,8 +318,6 @@ def test_epoch_sizes_follow_the_interval():
         (dict(checkpoint_steps=10_000), "--checkpoint-steps 10,000 needs --epoch-steps 0"),
         (dict(epoch_steps=0, checkpoint_steps=0), "--checkpoint-steps must be an integer >= 1"),
         (dict(epoch_steps=0, checkpoint_steps=9_999), "shorter than a rollout"),
-        (dict(epoch_steps=0, checkpoint_steps=10_000, algo="psro"), "psro's update reads"),
-        (dict(epoch_steps=0, checkpoint_steps=10_000, algo="maestro"), "maestro's update"),
     ],
 )
 def test_bad_epoch_settings(change, message):
@@ -599,3 +597,39 @@ def test_checkpoint_steps_resume_matches_uninterrupted_run(tmp_path):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     rows = _rows(full)
     assert rows == _rows(part) and [r["library_size"] for r in rows] == [4, 7, 10, 13]
+
+
+@pytest.mark.parametrize("algo", ["psro", "maestro", "gems_nogenetic"])
+def test_checkpoint_steps_with_the_methods_that_keep_state_per_slot(algo, tmp_path):
+    # Three checkpoints a generation (6 rollouts of 200 env steps, one every 400),
+    # two generations: PSRO plays a payoff row for each new checkpoint against the
+    # slots filled then (3 others each in the first generation, 6 in the second),
+    # and its matrix is antisymmetric; MAESTRO starts a clock for every new
+    # co-player; gems_nogenetic (one buffer) counts the checkpoints it has seen.
+    cfg = tiny_config(
+        rollout_len=50,
+        rollouts_per_epoch=None,
+        steps=4 * 300 * 2,
+        library_capacity=None,
+        checkpoint_steps=400,
+        algo=algo,
+        out=str(tmp_path / algo),
+    )
+    run_dir = train(cfg)
+    rows = _rows(run_dir)
+    assert [r["library_size"] for r in rows] == [4, 7]
+    rcfg = resolve(dataclasses.replace(cfg, out=str(run_dir)))
+    template = trainer.state_shapes(trainer.make_learner(rcfg), [0])
+    st = checkpoint.load_checkpoint(run_dir, rcfg, template)
+    assert int(st.curriculum.added[0]) == 7
+    if algo == "psro":
+        k, t = rcfg.method_options().match_times, 300
+        assert [r["extra_steps"] for r in rows] == [3 * 3 * k * t, (9 + 3 * 6) * k * t]
+        m = np.asarray(st.curriculum.payoff[0])
+        np.testing.assert_allclose(m, -m.T)
+        assert m.shape == (7, 7) and np.count_nonzero(m) > 0
+    elif algo == "maestro":
+        # The second generation's three co-players (slots 4-6) started their clocks
+        # at its draw count (4), or were drawn for the third (8); none is still at 0.
+        clock = np.asarray(st.curriculum.coplayer_last[0])
+        assert set(clock[4:7].tolist()) <= {4, 8}, clock

@@ -375,3 +375,22 @@ def test_add_if_is_add_when_due_and_nothing_otherwise(capacity, dues):
             added += 1
     np.testing.assert_array_equal(np.asarray(lib.params["w"]), ring)
     assert int(lib.added) == added and int(lib.size) == min(added, capacity)
+
+
+@settings(max_examples=60, deadline=None)
+@given(capacity=st.integers(1, 6), since=st.integers(0, 14), new=st.integers(0, 14))
+def test_written_since_names_the_slots_of_the_new_checkpoints(capacity, since, new):
+    # Against a NumPy ring that writes checkpoints since .. since + new - 1 in turn:
+    # a slot is written if one went there, replaced if one of those overwrote an
+    # older checkpoint (its number was at least the capacity).
+    added = since + new
+    lib = library.Library(
+        jnp.zeros((capacity, 1)), jnp.int32(min(added, capacity)), jnp.int32(added)
+    )
+    written, replaced = jax.jit(library.written_since)(lib, jnp.int32(since))
+    want_w, want_r = np.zeros(capacity, bool), np.zeros(capacity, bool)
+    for t in range(since, added):
+        want_w[t % capacity] = True
+        want_r[t % capacity] |= t >= capacity
+    np.testing.assert_array_equal(np.asarray(written), want_w)
+    np.testing.assert_array_equal(np.asarray(replaced), want_r)

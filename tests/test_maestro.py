@@ -281,7 +281,7 @@ def test_ring_wrap_empties_the_overwritten_coplayers_buffer():
     cur = _maestro(num_scenarios=4, buffer_size=4, replay_prob=0.0)
     state = cur.init(jax.random.PRNGKey(0), _lib(CAP))
     state = state.replace(buffers=_buffers(cur, {k: [0.1 * (k + 1)] for k in range(CAP)}))
-    state = state.replace(drawn_at=jnp.int32(36), count=jnp.int32(40))
+    state = state.replace(drawn_at=jnp.int32(36), count=jnp.int32(40), added=jnp.int32(10))
     # Checkpoint 11 went to slot 2 (0-based), which held checkpoint 3.
     new = jax.jit(cur.update)(jax.random.PRNGKey(1), state, _results(_lib(CAP, 11), [0.0] * 4))
     valid = np.asarray(new.buffers.valid)
@@ -294,6 +294,34 @@ def test_ring_wrap_empties_the_overwritten_coplayers_buffer():
     fresh = fresh.replace(buffers=_buffers(cur, {0: [0.3], 1: [0.2]}), drawn_at=jnp.int32(4))
     nxt = cur.retire(fresh.buffers, fresh.coplayer_last, _lib(4), jnp.int32(4))
     assert np.asarray(nxt[0].valid).sum() == 2 and int(nxt[1][3]) == 4
+
+
+def test_several_checkpoints_a_generation_are_each_a_new_coplayer():
+    # --checkpoint-steps: one generation added checkpoints 6-10 (0-based) to a ring
+    # of 8 that held 0-5: slots 6 and 7 are new, slots 0-2 were overwritten (their
+    # buffers emptied); every written slot's staleness clock starts at the epoch's
+    # draw count; slots 3-5 keep their levels and clocks.
+    cur = _maestro(num_scenarios=4, buffer_size=4, replay_prob=0.0)
+    state = cur.init(jax.random.PRNGKey(0), _lib(6))
+    assert int(state.added) == 6
+    state = state.replace(
+        buffers=_buffers(cur, {k: [0.1 * (k + 1)] for k in range(6)}),
+        coplayer_last=jnp.arange(CAP, dtype=jnp.int32),
+        drawn_at=jnp.int32(36),
+        count=jnp.int32(40),
+    )
+    buffers, clock = cur.retire(state.buffers, state.coplayer_last, _lib(CAP, 11), jnp.int32(36), 6)
+    valid = np.asarray(buffers.valid)
+    assert [valid[k].sum() for k in range(CAP)] == [0, 0, 0, 1, 1, 1, 0, 0]
+    np.testing.assert_array_equal(np.asarray(clock), [36, 36, 36, 3, 4, 5, 36, 36])
+    new = jax.jit(cur.update)(jax.random.PRNGKey(1), state, _results(_lib(CAP, 11), [0.0] * 4))
+    assert int(new.added) == 11
+    kept = np.asarray(new.buffers.valid)[3:6, 0]
+    assert kept.all()  # the levels of the slots no checkpoint touched stay
+    # No checkpoint this generation (a short one): nothing changes.
+    same, clock2 = cur.retire(state.buffers, state.coplayer_last, _lib(6), jnp.int32(36), 6)
+    np.testing.assert_array_equal(np.asarray(same.valid), np.asarray(state.buffers.valid))
+    np.testing.assert_array_equal(np.asarray(clock2), np.arange(CAP))
 
 
 # -- robust PLR's learn weight, jit and vmap -----------------------------------------
@@ -392,6 +420,9 @@ def test_nogenetic_one_buffer_of_whole_genomes():
     np.testing.assert_array_equal(np.asarray(out.valid)[0], [1, 1, 1, 1, 1, 1, 1, 1])
     out, _ = cur.retire(buf, state.coplayer_last, _lib(3, 5, capacity=3), jnp.int32(0))
     np.testing.assert_array_equal(np.asarray(out.valid)[0], [1, 1, 0, 1, 0, 1, 1, 0])
+    # Checkpoints 3-5 in one generation overwrite every slot: only GenOpt's stay.
+    out, _ = cur.retire(buf, state.coplayer_last, _lib(3, 6, capacity=3), jnp.int32(0), 3)
+    np.testing.assert_array_equal(np.asarray(out.valid)[0], [1, 0, 0, 0, 0, 0, 1, 0])
 
 
 def test_options_and_defaults():

@@ -22,7 +22,6 @@ from gemsjax.curricula.maestro import LevelReplay, LevelReplayConfig, level_repl
     "gems_nogenetic",
     LevelReplayConfig,
     summary="GEMS ablation: level replay of whole scenarios instead of the genetic step",
-    checkpoint_per_generation=True,
 )
 def build(config: LevelReplayConfig, ctx: Context) -> LevelReplay:
     return level_replay(config, ctx, coplayer=False)

@@ -112,10 +112,6 @@ class Method:
     """Its curriculum plays evolved GenOpt tables, so ``--genopt-grad-steps``
     (gradient refinement of them) applies."""
     summary: str = ""
-    checkpoint_per_generation: bool = False
-    """Its update reads the one checkpoint each generation adds (PSRO's payoff row
-    for it, a level buffer per co-player slot), so ``--checkpoint-steps``, which may
-    add several, is refused for it."""
 
     def options(self, items: tuple[str, ...] = ()) -> Any:
         """The method's config from ``KEY=VALUE`` items (typed, checked by name)."""
@@ -134,7 +130,6 @@ def register(
     refinable: bool = False,
     summary: str = "",
     replace: bool = False,
-    checkpoint_per_generation: bool = False,
 ):
     """Decorator registering ``build(config, ctx) -> Curriculum`` as method ``name``."""
     if not isinstance(name, str) or not name.isidentifier():
@@ -146,9 +141,7 @@ def register(
         if name in _METHODS and not replace:
             raise ValueError(f"method {name!r} is registered already (pass replace=True)")
         defaults_t = tuple(sorted((defaults or {}).items()))
-        _METHODS[name] = Method(
-            name, config, build, defaults_t, refinable, summary, checkpoint_per_generation
-        )
+        _METHODS[name] = Method(name, config, build, defaults_t, refinable, summary)
         return build
 
     return deco

@@ -39,9 +39,11 @@ PLR's episode counter advances by ``M`` an epoch):
 just earned (the mean when drawn several times); then each buffer keeps the best
 ``buffer`` of its entries and of the new levels played against its co-player
 (empty entries go first, the lowest score next; a tie keeps the old entry).
-When the library ring overwrites slot ``k`` with the newest checkpoint, ``Lambda(k)``
-is emptied (its scores were earned against the checkpoint that left) and the new
-co-player's staleness clock starts at the count of the epoch that trained it.
+Every checkpoint the epoch added (one at the default schedule; several with
+``--checkpoint-steps``) is a new co-player: its staleness clock starts at the
+count of the epoch that trained it, and where the library ring overwrote slot
+``k`` with it, ``Lambda(k)`` is emptied (its scores were earned against the
+checkpoint that left).
 
 **Readings of the co-player rule.** The default ``P_B`` applies PLR's own
 score-plus-staleness mixture to co-players, the reading that MAESTRO's co-player
@@ -79,6 +81,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from gemsjax import genome
+from gemsjax import library as lib_ops
 from gemsjax.curricula import plr
 from gemsjax.curricula.base import Context, Curriculum, register
 
@@ -106,6 +109,7 @@ class LevelReplayState:
     replayed: jax.Array  # int32 [M]: entry replayed in its buffer, -1 for a new level
     drawn_at: jax.Array  # int32: the count at which ``current`` was drawn
     count: jax.Array  # int32: levels drawn so far (PLR's c)
+    added: jax.Array  # int32: the library's ``added`` at the last update
 
 
 def _rows(mask, x):
@@ -281,18 +285,20 @@ class LevelReplay(Curriculum):
             valid=jnp.take_along_axis(jnp.concatenate([buffers.valid, cand], axis=1), keep, axis=1),
         )
 
-    def retire(self, buffers: LevelBuffers, coplayer_last, library, entered_at):
-        """After the newest checkpoint joined ``library``: if it overwrote a slot,
-        drop the levels scored against the checkpoint that left; start the new
-        co-player's staleness clock at ``entered_at``."""
-        newest = (library.added - 1) % library.capacity  # 0-based slot just written
-        wrapped = library.added > library.capacity
+    def retire(self, buffers: LevelBuffers, coplayer_last, library, entered_at, since=None):
+        """After the checkpoints after the first ``since`` joined ``library`` (None:
+        the newest alone): where one overwrote a slot, drop the levels scored
+        against the checkpoint that left; start each new co-player's staleness
+        clock at ``entered_at``."""
+        since = library.added - 1 if since is None else since
+        written, replaced = lib_ops.written_since(library, since)
         if self.coplayer:
-            gone = wrapped & (jnp.arange(buffers.score.shape[0]) == newest)
-            valid = buffers.valid & ~gone[:, None]
-            coplayer_last = coplayer_last.at[newest].set(entered_at)
+            valid = buffers.valid & ~replaced[:, None]
+            coplayer_last = jnp.where(written, entered_at, coplayer_last)
         else:
-            valid = buffers.valid & ~(wrapped & (buffers.levels.opponent == newest + 1))
+            gene = buffers.levels.opponent  # 0, GenOpt, belongs to no slot
+            stale = (gene >= 1) & replaced[jnp.clip(gene - 1, 0, library.capacity - 1)]
+            valid = buffers.valid & ~stale
         return buffers.replace(valid=valid), coplayer_last
 
     # -- the Curriculum interface ------------------------------------------------------
@@ -314,6 +320,7 @@ class LevelReplay(Curriculum):
             replayed=jnp.full((m,), -1, jnp.int32),
             drawn_at=zero,
             count=zero + m,
+            added=jnp.asarray(library.added, jnp.int32),
         )
 
     def scenarios(self, state):
@@ -340,7 +347,9 @@ class LevelReplay(Curriculum):
             None if results.steps is None else results.steps > 0,
         )
         lib = results.library
-        buffers, coplayer_last = self.retire(buffers, state.coplayer_last, lib, state.drawn_at)
+        buffers, coplayer_last = self.retire(
+            buffers, state.coplayer_last, lib, state.drawn_at, state.added
+        )
         current, replayed, buffers, coplayer_last = self.draw(
             key, buffers, coplayer_last, state.count, lib
         )
@@ -351,6 +360,7 @@ class LevelReplay(Curriculum):
             replayed=replayed,
             drawn_at=state.count,
             count=state.count + self.num_scenarios,
+            added=jnp.asarray(lib.added, jnp.int32),
         )
 
 
@@ -435,7 +445,6 @@ def level_replay(config: LevelReplayConfig, ctx: Context, coplayer: bool) -> Lev
     LevelReplayConfig,
     summary="MAESTRO: a regret buffer of psi per co-player, co-players by regret and "
     "staleness, robust PLR (only replayed levels train)",
-    checkpoint_per_generation=True,
 )
 def build(config: LevelReplayConfig, ctx: Context) -> LevelReplay:
     return level_replay(config, ctx, coplayer=True)

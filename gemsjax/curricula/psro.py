@@ -3,8 +3,9 @@ the Nash mixture of the meta-game over the opponent library.
 
 - **Payoff matrix** ``M [capacity, capacity]`` over library *slots*, for the
   symmetric zero-sum game: ``M[j, i] = -M[i, j]``, ``M[i, i] = 0``, entries against
-  empty slots 0. After each epoch the newest checkpoint (the slot the ego was just
-  written to, ``(added - 1) % capacity``) plays every filled slot on
+  empty slots 0. After each epoch every checkpoint the epoch added (one at the
+  default schedule, the slot ``(added - 1) % capacity``; several, oldest first,
+  with ``--checkpoint-steps``) plays every filled slot on
   ``match_times`` random ``psi`` each, its seat alternating game by game through
   the role gene (so each side equally often for an even ``match_times``); the
   entry is the mean ego outcome (win - loss). Its row and column are overwritten
@@ -41,7 +42,7 @@ the Nash mixture of the meta-game over the opponent library.
   regrets suffice. Unfilled slots have probability 0.
 - **Curriculum**: opponents drawn from the mixture, ``psi`` uniform (GenOpt never).
 - **Extra steps**: each evaluation game used (``match_times`` per filled slot other
-  than the newest itself) counts as ``env.spec.max_steps`` steps, what ``play``
+  than the row's own checkpoint) counts as ``env.spec.max_steps`` steps, what ``play``
   runs per game (an upper bound of the game's real length); the padding games of
   a chunk (empty slots, itself, the overlap of a shifted last chunk) are not
   counted. Cumulative, int32.
@@ -67,6 +68,7 @@ class PSROState:
     current: genome.Scenarios  # [M]
     eval_games: jax.Array  # int32: evaluation games so far (steps = games x max_steps
     # would pass int32 within a paper-length run: 700 generations of Pong reach 2.2e9)
+    added: jax.Array  # int32: the library's ``added`` when the matrix was last updated
 
 
 def solve_nash(payoff, mask, iters: int) -> jax.Array:
@@ -200,6 +202,7 @@ class PSRO(Curriculum):
             mixture=mixture.astype(jnp.float32),
             current=self._draw(key, mixture, library),
             eval_games=jnp.zeros((), jnp.int32),
+            added=jnp.asarray(library.added, jnp.int32),
         )
 
     def scenarios(self, state):
@@ -209,17 +212,29 @@ class PSRO(Curriculum):
         lib = results.library
         cap = lib.capacity
         k_eval, k_draw = jax.random.split(key)
-        slot = (lib.added - 1) % cap
-        others = (jnp.arange(cap) < lib.size) & (jnp.arange(cap) != slot)
-        row = jnp.where(others, self.payoff_row(k_eval, lib, slot), 0.0)
-        payoff = state.payoff.at[slot, :].set(row).at[:, slot].set(-row)
+        newest = lib.added - 1
+
+        def add_row(t, carry):  # checkpoint t (0-based) against every other filled slot
+            payoff, games = carry
+            slot = t % cap
+            others = (jnp.arange(cap) < lib.size) & (jnp.arange(cap) != slot)
+            k_row = jax.lax.select(t == newest, k_eval, jax.random.fold_in(k_eval, t))
+            row = jnp.where(others, self.payoff_row(k_row, lib, slot), 0.0)
+            payoff = payoff.at[slot, :].set(row).at[:, slot].set(-row)
+            return payoff, games + others.sum().astype(jnp.int32) * self.match_times
+
+        # A ring keeps only the last ``cap`` of them: older rows would be overwritten.
+        first = jnp.maximum(state.added, lib.added - cap)
+        payoff, games = jax.lax.fori_loop(
+            first, lib.added, add_row, (state.payoff, jnp.zeros((), jnp.int32))
+        )
         mixture = solve_nash(payoff, jnp.arange(cap) < lib.size, self.solver_iters)
-        games = others.sum().astype(jnp.int32) * self.match_times
         return PSROState(
             payoff=payoff,
             mixture=mixture,
             current=self._draw(k_draw, mixture, lib),
             eval_games=state.eval_games + games,
+            added=jnp.asarray(lib.added, jnp.int32),
         )
 
     def extra_steps(self, state):
@@ -271,7 +286,6 @@ class PSROConfig:
     "psro",
     PSROConfig,
     summary="PSRO: payoff matrix between checkpoints, regret-matching Nash mixture",
-    checkpoint_per_generation=True,
 )
 def build(config: PSROConfig, ctx: Context) -> PSRO:
     return PSRO(
