@@ -139,7 +139,7 @@ class TrainConfig:
     current one has been played. Must be at least one rollout's env steps
     (rollout_len x scenarios x envs-per-scenario). None: one checkpoint a
     generation, at its end. Every method takes it (PSRO plays a payoff row for
-    each new checkpoint, MAESTRO opens a buffer for each); --epoch-steps N > 0
+    each new checkpoint, MAESTRO starts a co-player for each); --epoch-steps N > 0
     refuses it (a checkpoint with each generation there)."""
     mutation_rate: float = 0.1
     """Probability that a child is crossed with a random scenario (Table 9)."""
