@@ -38,9 +38,12 @@ from gemsjax.evaluation.train_logs import TrainLogs, check_available, compile_no
 
 WATCHDOG_ENV = "GEMSJAX_WATCHDOG_S"
 """Seconds one compiled call (init, compile, chunk) may take at least before the
-watchdog stops the run (the bound is this or 20 times the longest call so far,
-whichever is larger); 0 turns it off."""
+watchdog stops the run, if the process is idle then (the bound is this or 20
+times the longest call so far, whichever is larger); 0 turns it off."""
 WATCHDOG_DEFAULT_S = 600.0
+WATCHDOG_BUSY = 0.25
+"""Share of one core of CPU time the process must use while a call is past its
+bound for the watchdog to take it for work, not a wedge."""
 WATCHDOG_EXIT = 75
 """Exit code of a run the watchdog stopped (EX_TEMPFAIL: try again, with --resume)."""
 
@@ -265,9 +268,12 @@ class Watchdog:
     XLA's CPU client has been seen to wedge for good inside a compiled call (every
     thread idle), where no Python code runs again, so nothing in the main thread
     can notice. This thread does: when a call takes longer than
-    ``max(floor, 20 x the longest call so far)`` it prints every thread's stack
-    and a message from ``describe`` and exits the process with
-    :data:`WATCHDOG_EXIT` (the run folder stays resumable)."""
+    ``max(floor, 20 x the longest call so far)`` it watches the process's CPU
+    time for a probe of a tenth of that bound (1-30 s); a call that used less
+    than :data:`WATCHDOG_BUSY` of a core over it is wedged: every thread's stack
+    is printed with a message from ``describe`` and the process exits with
+    :data:`WATCHDOG_EXIT` (the run folder stays resumable). A busy call (a
+    long chunk on a slow CPU) is left to finish, probed again each period."""
 
     def __init__(self, floor: float, describe: Callable[[], str]):
         self.floor, self.describe = floor, describe
@@ -315,14 +321,21 @@ class Watchdog:
                 if left > 0:
                     self._cond.wait(left)
                     continue
-                self._fire(what, time.monotonic() - start, bound)
+                probe = min(30.0, max(1.0, bound / 10))
+                cpu, t = time.process_time(), time.monotonic()
+                self._cond.wait(probe)
+                if self._current is None or self._current[1] != start or self._stop:
+                    continue  # the call ended during the probe
+                used = (time.process_time() - cpu) / max(time.monotonic() - t, 1e-9)
+                if used < WATCHDOG_BUSY:
+                    self._fire(what, time.monotonic() - start, bound)
 
     def _fire(self, what: str, took: float, bound: float) -> None:
         err = sys.stderr
         print(
             f"\nwatchdog: {what} has run for {took:.0f}s, past its bound of {bound:.0f}s "
-            f"({WATCHDOG_ENV}={self.floor:g}, or 20x the longest call before); "
-            "every thread's stack:",
+            f"({WATCHDOG_ENV}={self.floor:g}, or 20x the longest call before), with the "
+            "process idle; every thread's stack:",
             file=err,
             flush=True,
         )

@@ -463,6 +463,41 @@ def test_the_watchdog_stops_a_stalled_call(tmp_path):
     assert (out / ckpt.CONFIG).is_file()
 
 
+class _Recorder(run.Watchdog):
+    """A watchdog that records what it would stop instead of exiting."""
+
+    def __init__(self, floor):
+        self.fired = []
+        super().__init__(floor, lambda: "")
+
+    def _fire(self, what, took, bound):
+        self.fired.append((what, took))
+        self._current = None  # the lock is held: no second report of this call
+
+
+def _burn(seconds):
+    end, x = time.monotonic() + seconds, 0
+    while time.monotonic() < end:
+        x += 1
+    return x
+
+
+def test_the_watchdog_leaves_a_busy_call_and_stops_an_idle_one():
+    # Past its 0.5 s bound, a call that keeps a core busy (a long chunk on a slow
+    # CPU) runs on to its end; one that sleeps (the wedge: every thread idle) is
+    # stopped after one probe.
+    dog = _Recorder(0.5)
+    try:
+        assert dog.call("busy", _burn, 3.5) > 0
+        assert dog.fired == []
+        dog.longest = 0.0  # the bound back to the floor
+        dog.call("idle", time.sleep, 3.5)
+        assert [w for w, _ in dog.fired] == ["idle"]
+        assert 1.4 <= dog.fired[0][1] < 3.5  # the bound (0.5 s) and one 1 s probe
+    finally:
+        dog.stop()
+
+
 def test_reproduce_retries_a_method_the_watchdog_stopped(tmp_path, monkeypatch):
     spec = importlib.util.spec_from_file_location("reproduce", ROOT / "benchmarks/reproduce.py")
     reproduce = importlib.util.module_from_spec(spec)
