@@ -13,6 +13,7 @@
 #   benchmarks/gpu_suite.sh psro       # PSRO's payoff row at 64-700 filled slots, 10 seeds, per call plan
 #   benchmarks/gpu_suite.sh sac        # GEMS+SAC against SAC's updates alone and the anchor
 #   benchmarks/gpu_suite.sh pong10w    # FSP, GC+FSP, GEMS x 10 seeds of Pong, the authors' code's schedule
+#   benchmarks/gpu_suite.sh pong10w6   # all six methods x 10 seeds of Pong, the authors' code's schedule
 #   benchmarks/gpu_suite.sh volley10w6 # all six methods x 10 seeds of Volley, the authors' code's schedule
 #   benchmarks/gpu_suite.sh sa5        # all six methods x 5 seeds of SimpleAdversary at the paper's 3.5e6
 #   benchmarks/gpu_suite.sh pong6      # six methods x 10 seeds of Pong, 3 at a time (wall time)
@@ -149,6 +150,12 @@ part_volley10w() {
 
 # Volley at the paper's budget and seeds on the authors' code's schedule, all six
 # methods (volley10w's four, PSRO and MAESTRO), in a folder of its own.
+part_pong10w6() {
+  timeout "$limit" python benchmarks/reproduce.py --env pong --seeds 10 --interim-marks 4 \
+    --interim-games 50 --jobs "${JOBS:-3}" --out "$out/pong10w6" \
+    --train-args "--epoch-steps 0 --checkpoint-steps 10000"
+}
+
 part_volley10w6() {
   timeout "$limit" python benchmarks/reproduce.py --env volley --seeds 10 --interim-marks 4 \
     --interim-games 50 --jobs "${JOBS:-3}" --out "$out/volley10w6" \
