@@ -558,6 +558,49 @@ def test_ablation_switches():
     assert np.any(np.asarray(sc.opponent) == 0)  # random search over the full genome
 
 
+@pytest.mark.parametrize("off", ["evolve_psi", "evolve_opponent"])
+def test_gems_switch_draws_that_gene_afresh(off):
+    """A population of one genome bred without mutation copies its head genes
+    (opponent, psi) into every child; with a switch off, that gene alone is drawn
+    afresh each generation (uniform, as a random scenario's: a KS test for psi, a
+    chi-square one for the opponent) and the GenOpt genes are bred as GEMS breeds
+    them."""
+    m, filled = 512, 9
+    lib, _ = _library(16, filled)
+    cur = {
+        "on": _built("gems", scenarios=m, mutation_rate=0.0),
+        "off": _built("gems", scenarios=m, mutation_rate=0.0, algo_options=(f"{off}=False",)),
+    }
+    assert getattr(cur["on"], off) and not getattr(cur["off"], off)
+    one = cur["on"].init(jax.random.PRNGKey(0), lib)
+    one = jax.tree.map(lambda x: jnp.broadcast_to(x[3:4], x.shape), one)
+    one = one.replace(opponent=jnp.full_like(one.opponent, 4))
+    child = {
+        k: jax.jit(c.update)(jax.random.PRNGKey(1), one, _results(lib, m)) for k, c in cur.items()
+    }
+    fresh = "psi" if off == "evolve_psi" else "opponent"
+    for gene in ("opponent", "psi"):  # the head genes: a copy in every child
+        np.testing.assert_array_equal(getattr(child["on"], gene), getattr(one, gene))
+        if gene != fresh:
+            np.testing.assert_array_equal(getattr(child["off"], gene), getattr(one, gene))
+    for gene in ("genopt_action", "genopt_hold", "genopt_length"):  # bred as GEMS breeds them
+        np.testing.assert_array_equal(getattr(child["off"], gene), getattr(child["on"], gene))
+    assert np.mean(getattr(child["off"], fresh) != getattr(one, fresh)) > 0.5
+    assert bool(jnp.all(genome.is_valid(child["off"], cur["off"].spec, filled)))
+    if off == "evolve_psi":
+        psi, spec = np.asarray(child["off"].psi), cur["off"].spec
+        for d in range(spec.psi_dim):
+            lo, hi = spec.psi_low[d], spec.psi_high[d]
+            if spec.psi_discrete[d]:
+                counts = np.bincount((psi[:, d] - lo).astype(int), minlength=int(hi - lo) + 1)
+                assert stats.chisquare(counts).pvalue > 1e-3
+            else:
+                assert stats.kstest(psi[:, d], stats.uniform(lo, hi - lo).cdf).pvalue > 1e-3
+    else:  # GenOpt and the 9 checkpoints, uniform (this spec has no GenOpt prior)
+        counts = np.bincount(np.asarray(child["off"].opponent), minlength=filled + 1)
+        assert counts.size == filled + 1 and stats.chisquare(counts).pvalue > 1e-3
+
+
 class _OpponentActionReward:
     """Pong wrapper whose reward is the opponent's |action| (the ego plays left)."""
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 
 from gemsjax import genetic, genome
@@ -27,6 +28,16 @@ class GEMSConfig:
     genopt_zero_action: bool = False
     """The GenOpt opponent plays the zero action (No-OP: its table still evolves
     but what the trainer plays is all zeros)."""
+    evolve_psi: bool = True
+    """Breed the start parameters ``psi`` (off: every generation's scenarios get
+    fresh uniform ``psi``, as FSP's do, and the genetic step chooses opponents
+    only). Not one of the paper's ablations: a factor for finding what moves
+    GEMS's rank."""
+    evolve_opponent: bool = True
+    """Breed the opponent gene (off: every generation's scenarios draw their
+    opponent afresh as a random scenario does, GenOpt with the prior
+    ``--genopt-prob``, else a uniform checkpoint; GenOpt's script and ``psi``
+    still evolve). Not one of the paper's ablations, like ``evolve_psi``."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,6 +47,8 @@ class GEMS(Curriculum):
     spec: genome.GenomeSpec
     config: genetic.GeneticConfig
     genopt_zero_action: bool = False
+    evolve_psi: bool = True
+    evolve_opponent: bool = True
 
     def init(self, key, library):
         return genome.random_scenarios(
@@ -48,7 +61,7 @@ class GEMS(Curriculum):
         return state
 
     def update(self, key, state, results):
-        return genetic.next_generation(
+        children = genetic.next_generation(
             key,
             state,
             results.outcome,
@@ -57,6 +70,21 @@ class GEMS(Curriculum):
             results.library.size,
             self.spec,
         )
+        if self.evolve_psi and self.evolve_opponent:
+            return children
+        # A key of its own, so the bred genes are those GEMS itself would breed.
+        fresh = genome.random_scenarios(
+            jax.random.fold_in(key, 1),
+            self.spec,
+            children.num,
+            results.library.size,
+            self.config.allow_genopt,
+        )
+        if not self.evolve_psi:
+            children = children.replace(psi=fresh.psi)
+        if not self.evolve_opponent:
+            children = children.replace(opponent=fresh.opponent)
+        return children
 
     def replace_scenarios(self, state, scenarios):
         del state
@@ -72,7 +100,13 @@ def _build(config: GEMSConfig, ctx: Context) -> GEMS:
         use_crossover=config.use_crossover,
         allow_genopt=config.allow_genopt,
     )
-    return GEMS(ctx.genome, switches, config.genopt_zero_action)
+    return GEMS(
+        ctx.genome,
+        switches,
+        config.genopt_zero_action,
+        config.evolve_psi,
+        config.evolve_opponent,
+    )
 
 
 _FITNESS = "genetic curriculum over (opponent, GenOpt script, psi), fitness regret x (1 - G)"
