@@ -285,6 +285,8 @@ def _compare_identity(path: Path, kind: str, head: dict, config: TrainConfig) ->
     except (TypeError, ValueError):
         raise RunError(f"{path}: corrupt {kind} file (unreadable head)") from None
     ours = identity(config)
+    if isinstance(theirs.get("algo_options"), list) and isinstance(ours.get("algo_options"), list):
+        theirs["algo_options"] = _options_as_saved(theirs["algo_options"], ours["algo_options"])
     diff = [
         _describe(k, theirs[k], ours[k], kind)
         for k in sorted(set(theirs) & set(ours))
@@ -292,6 +294,20 @@ def _compare_identity(path: Path, kind: str, head: dict, config: TrainConfig) ->
     ]
     if diff:
         raise RunError(f"{path}: {'; '.join(diff)} (a file of another run?)")
+
+
+def _options_as_saved(theirs: list, ours: list) -> list:
+    """A file's method options with the ones it does not name (options added to
+    the method since it was saved, whose defaults keep the behaviour it ran
+    with) taken from ``ours``, in ``ours``'s order; what the file names is kept
+    as saved. As with the run's own settings, only what both name is compared."""
+    named = dict(item.split("=", 1) for item in theirs if "=" in item)
+    filled = [
+        f"{key}={named.pop(key)}" if key in named else item
+        for item in ours
+        for key in [item.split("=", 1)[0]]
+    ]
+    return filled + [f"{k}={v}" for k, v in named.items()]
 
 
 def _grown(file_capacity: Any, config: TrainConfig) -> bool:

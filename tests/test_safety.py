@@ -189,6 +189,24 @@ def test_files_of_another_shape_are_refused(quick, tmp_path):
         load_agent(tmp_path)
 
 
+def test_a_file_saved_before_a_method_option_existed_loads(tmp_path):
+    """A method option added since a file was saved is not a difference (its
+    default keeps the behaviour the file ran with); an option both name with
+    different values is."""
+    one = resolve(dataclasses.replace(CFG, out=str(tmp_path)))
+    ckpt.save_config(tmp_path, one)
+    obs = jnp.zeros((1, make_env(one).spec.obs_dim))
+    params = jax.tree.map(lambda x: x[None], make_actor(one).init(jax.random.PRNGKey(0), obs))
+    *before, newest = one.algo_options
+    assert newest == "evolve_opponent=True"
+    ckpt.save_agent(tmp_path, dataclasses.replace(one, algo_options=tuple(before)), params)
+    assert isinstance(load_agent(tmp_path), Agent)
+    other = (*before[:-1], "evolve_psi=False")
+    ckpt.save_agent(tmp_path, dataclasses.replace(one, algo_options=other), params)
+    with pytest.raises(RunError, match="evolve_psi=False"):
+        load_agent(tmp_path)
+
+
 # -- one commit per chunk --------------------------------------------------------------------
 
 
