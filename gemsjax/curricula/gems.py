@@ -31,7 +31,7 @@ class GEMSConfig:
     evolve_psi: bool = True
     """Breed the start parameters ``psi`` (off: every generation's scenarios get
     fresh uniform ``psi``, as FSP's do, and the genetic step chooses opponents
-    only). Not one of the paper's ablations: a factor for finding what moves
+    and GenOpt's scripts only). Not one of the paper's ablations: a factor for finding what moves
     GEMS's rank."""
     evolve_opponent: bool = True
     """Breed the opponent gene (off: every generation's scenarios draw their
