@@ -16,6 +16,7 @@
 #   benchmarks/gpu_suite.sh pong10w6   # all six methods x 10 seeds of Pong, the authors' code's schedule
 #   benchmarks/gpu_suite.sh volley10w6 # all six methods x 10 seeds of Volley, the authors' code's schedule
 #   benchmarks/gpu_suite.sh sa5        # all six methods x 5 seeds of SimpleAdversary at the paper's 3.5e6
+#   benchmarks/gpu_suite.sh sa5psi     # GEMS with psi drawn afresh each generation against sa5's baselines
 #   benchmarks/gpu_suite.sh pong6      # six methods x 10 seeds of Pong, 3 at a time (wall time)
 #   benchmarks/gpu_suite.sh pool20     # FSP, GC+FSP, GEMS x 10 seeds on a pool of 20 envs
 #   benchmarks/gpu_suite.sh pool20m50  # GEMS with 50 scenarios against pool20's baselines
@@ -167,6 +168,21 @@ part_volley10w6() {
 part_sa5() {
   timeout "$limit" python benchmarks/reproduce.py --env simple_adversary --seeds 5 --interim-marks 4 \
     --interim-games 50 --jobs "${JOBS:-3}" --out "$out/sa5"
+}
+
+# GEMS with its start parameters drawn afresh each generation (the factor that
+# moved it from fifth to third of six at 5e5 steps on the CPU) in the round robin
+# of sa5's five baselines (linked, not retrained): run after sa5.
+part_sa5psi() {
+  local base="$out/sa5" dir="$out/sa5-psifresh" m
+  for m in fsp psro gc_fsp spdl_fsp maestro; do
+    [ -f "$base/$m/agent.msgpack" ] ||
+      { echo "sa5psi: run sa5 first (no finished $base/$m)" >&2; return 1; }
+  done
+  mkdir -p "$dir"
+  for m in fsp psro gc_fsp spdl_fsp maestro; do ln -sfn "$(cd "$base/$m" && pwd)" "$dir/$m"; done
+  timeout "$limit" python benchmarks/reproduce.py --env simple_adversary --seeds 5 --interim-marks 4 \
+    --interim-games 50 --out "$dir" --train-args "--algo-options evolve_psi=False"
 }
 
 # Pong at the paper's budget and seeds on the authors' code's schedule
