@@ -149,14 +149,16 @@ part_volley10w() {
   volley10 --out "$out/volley10w" --train-args "--epoch-steps 0 --checkpoint-steps 10000"
 }
 
-# Volley at the paper's budget and seeds on the authors' code's schedule, all six
-# methods (volley10w's four, PSRO and MAESTRO), in a folder of its own.
+# Pong at the paper's budget and seeds on the authors' code's schedule, all six
+# methods (pong10w's three and the other three), in a folder of its own.
 part_pong10w6() {
   timeout "$limit" python benchmarks/reproduce.py --env pong --seeds 10 --interim-marks 4 \
     --interim-games 50 --jobs "${JOBS:-3}" --out "$out/pong10w6" \
     --train-args "--epoch-steps 0 --checkpoint-steps 10000"
 }
 
+# Volley at the paper's budget and seeds on the authors' code's schedule, all six
+# methods (volley10w's four, PSRO and MAESTRO), in a folder of its own.
 part_volley10w6() {
   timeout "$limit" python benchmarks/reproduce.py --env volley --seeds 10 --interim-marks 4 \
     --interim-games 50 --jobs "${JOBS:-3}" --out "$out/volley10w6" \

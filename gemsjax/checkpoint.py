@@ -302,11 +302,10 @@ def _options_as_saved(theirs: list, ours: list) -> list:
     with) taken from ``ours``, in ``ours``'s order; what the file names is kept
     as saved. As with the run's own settings, only what both name is compared."""
     named = dict(item.split("=", 1) for item in theirs if "=" in item)
-    filled = [
-        f"{key}={named.pop(key)}" if key in named else item
-        for item in ours
-        for key in [item.split("=", 1)[0]]
-    ]
+    filled = []
+    for item in ours:
+        key = item.split("=", 1)[0]
+        filled.append(f"{key}={named.pop(key)}" if key in named else item)
     return filled + [f"{k}={v}" for k, v in named.items()]
 
 
