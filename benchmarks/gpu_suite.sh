@@ -17,6 +17,7 @@
 #   benchmarks/gpu_suite.sh volley10w6 # all six methods x 10 seeds of Volley, the authors' code's schedule
 #   benchmarks/gpu_suite.sh sa5        # all six methods x 5 seeds of SimpleAdversary at the paper's 3.5e6
 #   benchmarks/gpu_suite.sh sa5psi     # GEMS with psi drawn afresh each generation against sa5's baselines
+#   benchmarks/gpu_suite.sh ant5       # all six methods x 5 seeds of Ant sumo at the paper's 7e6, Table 8's PPO
 #   benchmarks/gpu_suite.sh pong6      # six methods x 10 seeds of Pong, 3 at a time (wall time)
 #   benchmarks/gpu_suite.sh pool20     # FSP, GC+FSP, GEMS x 10 seeds on a pool of 20 envs
 #   benchmarks/gpu_suite.sh pool20m50  # GEMS with 50 scenarios against pool20's baselines
@@ -187,6 +188,13 @@ part_sa5psi() {
     --interim-games 50 --out "$dir" --train-args "--algo-options evolve_psi=False"
 }
 
+# Ant sumo at the paper's budget (7e6 steps), seeds (5) and learner (PPO, Table
+# 8's settings, the game's defaults), all six methods. Resumable.
+part_ant5() {
+  timeout "$limit" python benchmarks/reproduce.py --env ant_sumo --seeds 5 --interim-marks 4 \
+    --interim-games 50 --jobs "${JOBS:-3}" --out "$out/ant5"
+}
+
 # Pong at the paper's budget and seeds on the authors' code's schedule
 # (whole-episode generations, a checkpoint every 1e4 steps), the three methods
 # that take it and that Pong's whole-episode runs compared. Resumable.
@@ -214,7 +222,7 @@ mkdir -p "$out"
 rc=0
 for part in "$@"; do
   if ! declare -F "part_$part" >/dev/null; then
-    echo "unknown part: $part (acm, batches, psro, pong1, pong1w, pong1c, pong1r, pong1u, pong1g, sac, sacrr, volley10, volley10w, volley10w6, sa5, pong10w, pong6, pool20, pool20m50, pool20ring)" >&2
+    echo "unknown part: $part (one of: $(declare -F | sed -n 's/^declare -f part_//p' | xargs))" >&2
     exit 2
   fi
   echo "== $part ($(date -u +%H:%M:%S), $cores cores)"
