@@ -39,8 +39,10 @@ import argparse
 import json
 import os
 import shlex
+import signal
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -196,19 +198,50 @@ def train_argv(args, algo: str, run_dir: Path) -> list[str]:
     return argv + (["--quiet"] if args.quiet else [])
 
 
+# The training processes running now (several with --jobs), so that a stopped
+# reproduce.py stops them too.
+_CHILDREN: set[subprocess.Popen] = set()
+_CHILDREN_LOCK = threading.Lock()
+
+
+def run_child(cmd: list[str], label: str | None = None, env: dict | None = None) -> int:
+    """Run ``cmd`` to its end; its exit code. With ``label`` each line it prints
+    is prefixed by it (several processes share the terminal)."""
+    pipe = {} if label is None else dict(stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    with subprocess.Popen(cmd, env=env, text=True, bufsize=1, **pipe) as proc:
+        with _CHILDREN_LOCK:
+            _CHILDREN.add(proc)
+        try:
+            for line in proc.stdout if label is not None else ():
+                print(f"{label}: {line}", end="", flush=True)
+            proc.wait()
+        finally:
+            with _CHILDREN_LOCK:
+                _CHILDREN.discard(proc)
+    return proc.returncode
+
+
+def stop_children(signum, _frame) -> None:
+    """SIGTERM handler: end the training processes, then this one. Each child
+    resumes from its last checkpoint on the next call; left running, it would go
+    on writing a run folder that the next call resumes too."""
+    with _CHILDREN_LOCK:
+        procs = list(_CHILDREN)
+    for proc in procs:
+        proc.terminate()
+    for proc in procs:
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    raise SystemExit(128 + signum)
+
+
 def launch(argv: list[str], label: str | None = None, env: dict | None = None) -> int:
     """Run ``gemsjax train ARGV`` in a process of its own (the watchdog ends a
     stalled one, not this script); its exit code. With ``label`` each line it
-    prints is prefixed by it (several processes share the terminal)."""
-    cmd = [sys.executable, "-m", "gemsjax.cli", "train", *argv]
-    if label is None:
-        return subprocess.run(cmd, env=env).returncode
-    with subprocess.Popen(
-        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
-    ) as proc:
-        for line in proc.stdout:
-            print(f"{label}: {line}", end="", flush=True)
-    return proc.returncode
+    prints is prefixed by it."""
+    return run_child([sys.executable, "-m", "gemsjax.cli", "train", *argv], label, env)
 
 
 def child_env(jobs: int) -> dict | None:
@@ -380,6 +413,7 @@ def main(argv=None):
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     args.argv = argv
+    signal.signal(signal.SIGTERM, stop_children)
     args.steps = args.steps or PAPER_BUDGET.get(args.env, 7_000_000)
     if args.jobs < 1:
         ap.error(f"--jobs must be >= 1, got {args.jobs}")

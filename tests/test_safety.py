@@ -551,3 +551,45 @@ def test_reproduce_shares_the_accelerator_between_jobs(monkeypatch):
     assert reproduce.child_env(3)["XLA_PYTHON_CLIENT_MEM_FRACTION"] == "0.300"
     monkeypatch.setenv("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.2")
     assert reproduce.child_env(3) is None  # the user's fraction is kept (inherited)
+
+
+@pytest.mark.parametrize("label", [None, "fsp"])
+def test_a_stopped_reproduce_stops_its_training_processes(tmp_path, label):
+    """SIGTERM to reproduce.py ends the training processes it started (in a
+    worker thread, as with --jobs), so none goes on writing a run folder that the
+    next call resumes."""
+    pid_file = tmp_path / "child.pid"
+    path = str(ROOT / "benchmarks/reproduce.py")
+    sleeper = (
+        f"import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); time.sleep(120)"
+    )
+    script = textwrap.dedent(
+        f"""
+        import importlib.util, signal, sys, threading
+        spec = importlib.util.spec_from_file_location("reproduce", {path!r})
+        reproduce = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(reproduce)
+        signal.signal(signal.SIGTERM, reproduce.stop_children)
+        child = [sys.executable, "-c", {sleeper!r}]
+        worker = threading.Thread(target=reproduce.run_child, args=(child, {label!r}), daemon=True)
+        worker.start()
+        worker.join()
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script])
+    deadline = time.monotonic() + 60
+    while not (pid_file.is_file() and pid_file.read_text()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    child_pid = int(pid_file.read_text())
+    proc.send_signal(subprocess.signal.SIGTERM)
+    assert proc.wait(timeout=60) == 128 + subprocess.signal.SIGTERM
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        try:
+            os.kill(child_pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        os.kill(child_pid, subprocess.signal.SIGKILL)
+        pytest.fail("the training process outlived reproduce.py")
