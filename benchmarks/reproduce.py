@@ -27,7 +27,9 @@ with a checkpoint continues from it; the round robins keep every pair they play 
 stopped during one resumes it, and adding a method plays only its pairs. Each
 method trains in a process of its own (``gemsjax train``), ``--jobs`` of them at
 once (their lines prefixed by the method); one the watchdog stops (a stalled
-call, exit code 75) is resumed once. Progress lines carry the seconds since the
+call, exit code 75) is resumed once. A call stopped with SIGTERM (``timeout``, ``kill``)
+stops its training processes too; the next call resumes each from its last
+checkpoint. Progress lines carry the seconds since the
 start; the last line printed is one flat JSON object, with each stage's wall
 seconds in this call (every method's training process, all training, the round
 robin, the interim round robins, the total).
