@@ -11,6 +11,7 @@ import os
 import random
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import textwrap
@@ -581,8 +582,8 @@ def test_a_stopped_reproduce_stops_its_training_processes(tmp_path, label):
     while not (pid_file.is_file() and pid_file.read_text()) and time.monotonic() < deadline:
         time.sleep(0.1)
     child_pid = int(pid_file.read_text())
-    proc.send_signal(subprocess.signal.SIGTERM)
-    assert proc.wait(timeout=60) == 128 + subprocess.signal.SIGTERM
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=60) == 128 + signal.SIGTERM
     deadline = time.monotonic() + 10
     while time.monotonic() < deadline:
         try:
@@ -591,5 +592,5 @@ def test_a_stopped_reproduce_stops_its_training_processes(tmp_path, label):
             break
         time.sleep(0.1)
     else:
-        os.kill(child_pid, subprocess.signal.SIGKILL)
+        os.kill(child_pid, signal.SIGKILL)
         pytest.fail("the training process outlived reproduce.py")
