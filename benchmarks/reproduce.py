@@ -203,7 +203,7 @@ def train_argv(args, algo: str, run_dir: Path) -> list[str]:
 # The training processes running now (several with --jobs), so that a stopped
 # reproduce.py stops them too.
 _CHILDREN: set[subprocess.Popen] = set()
-_CHILDREN_LOCK = threading.Lock()
+_CHILDREN_LOCK = threading.RLock()  # reentrant: the handler may interrupt a holder
 
 
 def run_child(cmd: list[str], label: str | None = None, env: dict | None = None) -> int:
