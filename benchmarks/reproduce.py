@@ -275,6 +275,19 @@ def train_method(args, algo: str, run_dir: Path, log) -> float:
     raise AssertionError("unreachable")
 
 
+def run_seeds(rr) -> dict[str, int]:
+    """Each method's seeds as its run was trained (a linked --field run may have
+    other seeds than this call's --seeds)."""
+    return {r.label: r.config.num_seeds for r in rr.runs}
+
+
+def seeds_text(rr) -> str:
+    seeds = run_seeds(rr)
+    if len(set(seeds.values())) == 1:
+        return f"{next(iter(seeds.values()))} seed(s) per method"
+    return "seeds: " + ", ".join(f"{LABELS.get(m, m)} {n}" for m, n in seeds.items())
+
+
 def report(args, rr, train_seconds: dict[str, float], agent_rows: list[dict]) -> str:
     paper = PAPER_TABLE1.get(args.env, {})
     paper_return = PAPER_RETURN.get(args.env, {})
@@ -290,7 +303,7 @@ def report(args, rr, train_seconds: dict[str, float], agent_rows: list[dict]) ->
     lines = [
         f"# Reproduction on {args.env}",
         "",
-        f"{args.seeds} seed(s) per method, {args.steps:,} trained env steps per seed, "
+        f"{seeds_text(rr)}, {args.steps:,} trained env steps per seed, "
         f"round robin over {args.games} games per pair (sides balanced, deterministic "
         "policies). Command: `python benchmarks/reproduce.py " + shlex.join(args.argv) + "`.",
         "",
@@ -499,13 +512,13 @@ def main(argv=None):
     (rr_out / "report.md").write_text(text)
     print(text)
     flat = {}
+    seeds = run_seeds(rr)
     for m in rr.trained:
         o = rr.overall[m]["vs_others"]
+        key = f"{m}_{args.env}_{args.steps // 1000}k_s{seeds[m]}"
         for k in ("win", "tie", "loss"):
-            flat[f"{m}_{args.env}_{args.steps // 1000}k_s{args.seeds}_rr_{k}_pct"] = round(o[k], 2)
-        flat[f"{m}_{args.env}_{args.steps // 1000}k_s{args.seeds}_train_s"] = round(
-            seconds.get(m, 0.0), 1
-        )
+            flat[f"{key}_rr_{k}_pct"] = round(o[k], 2)
+        flat[f"{key}_train_s"] = round(seconds.get(m, 0.0), 1)
     for k, v in wall.items():
         flat[f"reproduce_{args.env}_wall_{k}_s"] = round(v, 1)
     print(json.dumps(flat))

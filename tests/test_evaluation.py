@@ -362,6 +362,12 @@ def test_reproduce_plays_challengers_against_a_trained_field(runs, tmp_path, cap
     printed = capsys.readouterr().out
     assert f"loaded {results['pairs_played']} pairs from the pair cache" in printed
     assert json.loads((out / "vs-field" / "results.json").read_text())["pairs_played"] == 0
+    # The tables name the seeds each run was trained with, not this call's --seeds.
+    other = [a if a != "2" else "1" for a in common]
+    reproduce.main(["--methods", "selfplay", "--field", "gems", "fsp", *other])
+    flat = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert "selfplay_pong_4k_s2_rr_win_pct" in flat and "fsp_pong_4k_s2_train_s" in flat
+    assert "2 seed(s) per method" in (out / "vs-field" / "report.md").read_text()
     (out / "fsp" / "agent.msgpack").unlink()
     with pytest.raises(SystemExit):
         reproduce.main(["--methods", "selfplay", "--field", "gems", "fsp", *common])
