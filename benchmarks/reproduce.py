@@ -51,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gemsjax import checkpoint as ckpt
 from gemsjax.checkpoint import AGENT, CONFIG
 from gemsjax.cli import configure_runtime
 from gemsjax.evaluation import output, stats, tournament
@@ -490,6 +491,12 @@ def main(argv=None):
     wall["round_robin"] = time.perf_counter() - t0
     # Interim round robins at every snapshot mark (paper 4.3, Figure 6).
     marks = tournament.common_marks(rr.runs) if args.interim_marks != 0 else []
+    if args.interim_marks != 0 and not marks:
+        bare = [r.label for r in rr.runs if not ckpt.list_snapshots(r.path)]
+        log(
+            "no interim round robins: no snapshot mark is common to every run"
+            + (f" ({', '.join(bare)} have no snapshots)" if bare else "")
+        )
     if args.interim_marks is not None and len(marks) > args.interim_marks:
         pick = np.linspace(0, len(marks) - 1, args.interim_marks).round().astype(int)
         marks = [marks[i] for i in sorted(set(pick))]
