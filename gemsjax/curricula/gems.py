@@ -31,8 +31,8 @@ class GEMSConfig:
     evolve_psi: bool = True
     """Breed the start parameters ``psi`` (off: every generation's scenarios get
     fresh uniform ``psi``, as FSP's do, and the genetic step chooses opponents
-    and GenOpt's scripts only). Not one of the paper's ablations: a factor for finding what moves
-    GEMS's rank."""
+    and GenOpt's scripts only). Not one of the paper's ablations: a factor for
+    finding what moves GEMS's rank."""
     evolve_opponent: bool = True
     """Breed the opponent gene (off: every generation's scenarios draw their
     opponent afresh as a random scenario does, GenOpt with the prior
