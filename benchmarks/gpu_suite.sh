@@ -18,6 +18,8 @@
 #   benchmarks/gpu_suite.sh sa5        # all six methods x 5 seeds of SimpleAdversary at the paper's 3.5e6
 #   benchmarks/gpu_suite.sh sa5psi     # GEMS with psi drawn afresh each generation against sa5's baselines
 #   benchmarks/gpu_suite.sh ant5       # all six methods x 5 seeds of Ant sumo at the paper's 7e6, Table 8's PPO
+#   benchmarks/gpu_suite.sh ant5ring   # the same on a ring of radius RING_R (default 1.5)
+#   benchmarks/gpu_suite.sh antring    # one PPO ego against the zero-action ant, rings of 1.5, 2, 2.5
 #   benchmarks/gpu_suite.sh pong6      # six methods x 10 seeds of Pong, 3 at a time (wall time)
 #   benchmarks/gpu_suite.sh pool20     # FSP, GC+FSP, GEMS x 10 seeds on a pool of 20 envs
 #   benchmarks/gpu_suite.sh pool20m50  # GEMS with 50 scenarios against pool20's baselines
@@ -148,6 +150,30 @@ volley10() {
 part_volley10() { volley10 --out "$out/volley10"; }
 part_volley10w() {
   volley10 --out "$out/volley10w" --train-args "--epoch-steps 0 --checkpoint-steps 10000"
+}
+
+# Ant sumo's six methods x 5 seeds at the paper's 7e6 on a ring of radius RING_R
+# (default 1.5; the game's default is 2.5), where a PPO ego learns to push a
+# standing ant out (docs/results.md, "Can the push be learned at all?"). Resumable.
+part_ant5ring() {
+  local r=${RING_R:-1.5}
+  timeout "$limit" python benchmarks/reproduce.py --env ant_sumo --seeds 5 --interim-marks 4 \
+    --interim-games 50 --jobs "${JOBS:-3}" --out "$out/ant5ring$r" \
+    --train-args "--env-options ring_radius=$r"
+}
+
+# One PPO ego trained against the zero-action ant alone (every scenario's opponent
+# GenOpt with zero actions) for 7e6 steps, on rings of radius 1.5, 2 and 2.5,
+# three at once: how far from the edge the push stops being learned.
+part_antring() {
+  local r
+  for r in 1.5 2.0 2.5; do
+    timeout "$limit" python train.py --env ant_sumo --algo gems_noop --genopt-prob 1.0 \
+      --steps 7000000 --snapshot-every 0 --no-tensorboard --env-options "ring_radius=$r" \
+      --out "$out/antring/r$r" > "$out/antring-r$r.log" 2>&1 &
+  done
+  wait
+  for r in 1.5 2.0 2.5; do echo "== ring $r"; tail -9 "$out/antring-r$r.log"; done
 }
 
 # Pong at the paper's budget and seeds on the authors' code's schedule, all six

@@ -3,6 +3,9 @@ fall, ties), the side swap, the model's facts, jit/vmap/grad through a short rol
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -375,3 +378,55 @@ def test_jit_vmap_and_grad_through_a_short_rollout():
     fd = np.array([(f[0] - f[1]) / 2e-2, (f[2] - f[3]) / 1e-2])
     np.testing.assert_allclose(fd, float(gv[1, 0]), rtol=0.1, atol=2e-3)
     assert abs(float(gv[1, 0])) > 1e-2
+
+
+def _ant_push():
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("ant_push", root / "benchmarks/ant_push.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_push_search_scripts_and_games_match_a_plain_loop():
+    """benchmarks/ant_push.py: the gait formula against NumPy, and its scanned,
+    frozen-after-the-end game against a Python loop over the env's steps."""
+    mod = _ant_push()
+    rng = np.random.default_rng(3)
+    params = rng.normal(0.0, 0.8, (3, 25)).astype(np.float32)
+    steps = 12
+    t = np.arange(steps)[:, None] * 0.015
+    for p in params:
+        freq = 0.5 + 3.5 / (1.0 + np.exp(-p[-1]))
+        want = np.clip(
+            np.abs(p[:8]) * np.sin(2 * np.pi * freq * t + np.pi * p[8:16]) + p[16:24], -1, 1
+        )
+        np.testing.assert_allclose(
+            mod.script_actions(jnp.asarray(p), steps, 0.015), want, atol=1e-5
+        )
+
+    # a ring just wider than the spawn radius: most scripts push their own ant out
+    # within the 12 steps, so the games end and the frozen tail is exercised
+    env = envs_jax.make("ant_sumo", reset_noise=0.0, ring_radius=1.02, max_steps=steps)
+    play = jax.jit(jax.vmap(mod.make_play(env, "zero", steps)))
+    keys = jax.random.split(KEY, len(params))
+    outcome, r_opp, r_own = play(keys, jnp.asarray(params))
+    ended = 0
+    step = jax.jit(env.step)
+    for i, p in enumerate(params):
+        acts = np.asarray(mod.script_actions(jnp.asarray(p), steps, 0.015))
+        state, _ = env.reset(keys[i], PSI0)
+        want_outcome, want_opp, want_own = 0.0, 1.0, 1.0
+        for a in acts:
+            state, _, _, done, info = step(
+                keys[i], state, jnp.stack([jnp.asarray(a), jnp.zeros(8)])
+            )
+            radius = np.hypot(*np.asarray(state.qpos).reshape(2, -1)[:, :2].T)
+            want_opp, want_own = max(want_opp, radius[1]), max(want_own, radius[0])
+            if bool(done):
+                want_outcome = float(info["outcome"]) if bool(info["terminated"]) else 0.0
+                ended += bool(info["terminated"])
+                break
+        assert float(outcome[i]) == want_outcome
+        np.testing.assert_allclose([r_opp[i], r_own[i]], [want_opp, want_own], atol=1e-5)
+    assert ended >= 1
