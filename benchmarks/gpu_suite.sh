@@ -20,6 +20,7 @@
 #   benchmarks/gpu_suite.sh ant5       # all six methods x 5 seeds of Ant sumo at the paper's 7e6, Table 8's PPO
 #   benchmarks/gpu_suite.sh ant5ring   # the same on a ring of radius RING_R (default 1.5)
 #   benchmarks/gpu_suite.sh antring    # one PPO ego against the zero-action ant, rings of 1.5, 2, 2.5
+#   benchmarks/gpu_suite.sh det        # two runs of one GEMS command, with and without deterministic XLA ops
 #   benchmarks/gpu_suite.sh pong6      # six methods x 10 seeds of Pong, 3 at a time (wall time)
 #   benchmarks/gpu_suite.sh pool20     # FSP, GC+FSP, GEMS x 10 seeds on a pool of 20 envs
 #   benchmarks/gpu_suite.sh pool20m50  # GEMS with 50 scenarios against pool20's baselines
@@ -160,6 +161,29 @@ part_ant5ring() {
   timeout "$limit" python benchmarks/reproduce.py --env ant_sumo --seeds 5 --interim-marks 4 \
     --interim-games 50 --jobs "${JOBS:-3}" --out "$out/ant5ring$r" \
     --train-args "--env-options ring_radius=$r"
+}
+
+# Is a GPU run reproducible? GEMS on SimpleAdversary (5 seeds x 5e5 steps; DET_STEPS
+# sets the steps) trained twice with XLA's defaults and twice with
+# --xla_gpu_deterministic_ops=true; a pair is reproducible when its two
+# agent.msgpack files are the same bytes (on a CPU they are). Two runs of sa5's
+# command and seeds gave different tables on an H200.
+part_det() {
+  local mode i extra
+  for mode in default deterministic; do
+    extra=""
+    [ "$mode" = deterministic ] && extra="--xla_gpu_deterministic_ops=true"
+    for i in 1 2; do
+      XLA_FLAGS="${XLA_FLAGS:-} $extra" timeout "$limit" python train.py --env simple_adversary \
+        --steps "${DET_STEPS:-500000}" --num-seeds 5 --snapshot-every 0 --final-games 0 --no-tensorboard \
+        --no-curves --out "$out/det/$mode-$i" | grep "done:"
+    done
+    if cmp -s "$out/det/$mode-1/agent.msgpack" "$out/det/$mode-2/agent.msgpack"; then
+      echo "det: $mode: the two runs' agents are the same bytes"
+    else
+      echo "det: $mode: the two runs' agents differ"
+    fi
+  done
 }
 
 # One PPO ego trained against the zero-action ant alone (every scenario's opponent
