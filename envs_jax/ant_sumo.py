@@ -118,7 +118,7 @@ mujoco, mjx = mujoco_mjx()  # a clear error when MuJoCo and MJX are missing or m
 ASSET = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "ant_sumo.xml")
 
 # Rules and reference values (openai/multiagent-competition sumo.py, paper B.4).
-RING_RADIUS = 2.5  # paper B.4 (the reference draws it from [2.5, 4.5])
+RING_RADIUS = 2.5  # spec; paper B.4 says only "smaller" than the reference's [2.5, 4.5]
 FALL_HEIGHT = 0.3  # SumoEnv._is_fallen: limit 0.3 for ants, above the ring's top
 WIN_REWARD = 100.0  # paper B.4
 LOSS_PENALTY = 20.0  # paper B.4
@@ -196,6 +196,9 @@ class AntSumo(Env):
     max_steps: int = 300
     """Agent steps without a loser before the game is a tie (paper B.4)."""
     ring_radius: float = RING_RADIUS
+    """Radius of the ring (m); the spawns stay at x = +-1 whatever it is. On 1.5 a
+    PPO ego learns to push a standing ant out within 2e6 steps, on 2.5 not in 7e6
+    (docs/games/ant_sumo.md)."""
     fall_height: float = FALL_HEIGHT
     """Torso height above the ring's top at or below which an ant has fallen."""
     win_reward: float = WIN_REWARD
@@ -242,6 +245,12 @@ class AntSumo(Env):
     def __post_init__(self):
         self.need_int("max_steps")
         self.need_number("ring_radius", positive=True)
+        if self.ring_radius <= SPAWN_X:
+            raise ValueError(
+                f"ant_sumo option ring_radius must exceed the spawns' distance from the "
+                f"centre ({SPAWN_X}): both ants would start out of the ring; "
+                f"got {self.ring_radius!r}"
+            )
         for field in ("fall_height", "win_reward", "loss_penalty"):
             self.need_number(field)
         for field in ("approach_weight", "centre_weight"):

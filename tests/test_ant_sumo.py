@@ -209,6 +209,12 @@ def _run_until_done(step, state, action, limit):
     raise AssertionError(f"not done within {limit} steps")
 
 
+def test_a_ring_inside_the_spawns_is_refused():
+    with pytest.raises(ValueError, match="ring_radius must exceed"):
+        envs_jax.make("ant_sumo", ring_radius=1.0)
+    assert envs_jax.make("ant_sumo", ring_radius=1.5).ring_radius == 1.5
+
+
 def test_ring_out_is_a_loss_detected_on_the_crossing_step(env, step):
     qpos, qvel = _approach(1.0, 0.0)
     qpos[15] = 2.0
