@@ -59,7 +59,7 @@ def make_play(env, opponent: str, steps: int):
     """``play(key, params) -> (outcome, opp_max_radius, own_max_radius)``: one game of
     the script (ant 0) against the fixed opponent (ant 1), stopping at the first loss.
     ``outcome``: +1 the opponent lost alone, -1 the script's ant lost alone, 0 else."""
-    dt = 0.015
+    dt = env.timestep * env.substeps  # one agent step
 
     def opp_action(obs):
         if opponent == "zero":
@@ -71,12 +71,14 @@ def make_play(env, opponent: str, steps: int):
         psi = jnp.zeros(1)  # the script controls ant 0
         state, obs = env.reset(key, psi)
 
+        def radii(qpos):  # each torso's distance from the ring's centre
+            return jnp.sqrt(jnp.sum(qpos.reshape(2, -1)[:, :2] ** 2, axis=-1))
+
         def body(carry, a):
             state, obs, done, outcome, r_opp, r_own = carry
             action = jnp.stack([a, opp_action(obs[1])])
-            new, obs2, _, end, info = env.step(key, state, action)
-            q = new.qpos.reshape(2, -1)
-            radius = jnp.sqrt(jnp.sum(q[:, :2] ** 2, axis=-1))
+            new, obs2, _, end, info = env.step(key, state, action)  # the key is unused
+            radius = radii(new.qpos)
             live = ~done
             outcome = jnp.where(live & info["terminated"], info["outcome"], outcome)
             r_opp = jnp.where(live, jnp.maximum(r_opp, radius[1]), r_opp)
@@ -86,7 +88,8 @@ def make_play(env, opponent: str, steps: int):
             obs = keep(obs, obs2)
             return (state, obs, done | end, outcome, r_opp, r_own), None
 
-        init = (state, obs, jnp.array(False), jnp.array(0.0), jnp.array(1.0), jnp.array(1.0))
+        r0 = radii(state.qpos)
+        init = (state, obs, jnp.array(False), jnp.array(0.0), r0[1], r0[0])
         (_, _, _, outcome, r_opp, r_own), _ = jax.lax.scan(body, init, acts)
         return outcome, r_opp, r_own
 
