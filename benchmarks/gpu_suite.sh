@@ -153,12 +153,15 @@ part_volley10w() {
   volley10 --out "$out/volley10w" --train-args "--epoch-steps 0 --checkpoint-steps 10000"
 }
 
-# Ant sumo's six methods x 5 seeds at the paper's 7e6 on a ring of radius RING_R
-# (default 1.5; the game's default is 2.5), where a PPO ego learns to push a
-# standing ant out (docs/results.md, "Can the push be learned at all?"). Resumable.
+# Ant sumo's six methods and GEMS's No-OP ablation (GenOpt scripts of zero actions:
+# standing opponents) x 5 seeds at the paper's 7e6 on a ring of radius RING_R
+# (default 1.5; the game's default is 2.5), where a PPO ego trained against a
+# standing ant learns to push it out and FSP and GEMS at 2e6 steps do not
+# (docs/results.md, "Can the push be learned at all?"). Resumable.
 part_ant5ring() {
   local r=${RING_R:-1.5}
   timeout "$limit" python benchmarks/reproduce.py --env ant_sumo --seeds 5 --interim-marks 4 \
+    --methods fsp psro gc_fsp spdl_fsp maestro gems gems_noop \
     --interim-games 50 --jobs "${JOBS:-3}" --out "$out/ant5ring$r" \
     --train-args "--env-options ring_radius=$r"
 }
