@@ -18,7 +18,7 @@
 #   benchmarks/gpu_suite.sh sa5        # all six methods x 5 seeds of SimpleAdversary at the paper's 3.5e6
 #   benchmarks/gpu_suite.sh sa5psi     # GEMS with psi drawn afresh each generation against sa5's baselines
 #   benchmarks/gpu_suite.sh ant5       # all six methods x 5 seeds of Ant sumo at the paper's 7e6, Table 8's PPO
-#   benchmarks/gpu_suite.sh ant5ring   # the same on a ring of radius RING_R (default 1.5)
+#   benchmarks/gpu_suite.sh ant5ring   # the six and GEMS's No-OP ablation on a ring of radius RING_R (1.5)
 #   benchmarks/gpu_suite.sh antring    # one PPO ego against the zero-action ant, rings of 1.5, 2, 2.5
 #   benchmarks/gpu_suite.sh det        # two runs of one GEMS command, with and without deterministic XLA ops
 #   benchmarks/gpu_suite.sh pong6      # six methods x 10 seeds of Pong, 3 at a time (wall time)

@@ -196,9 +196,9 @@ class AntSumo(Env):
     max_steps: int = 300
     """Agent steps without a loser before the game is a tie (paper B.4)."""
     ring_radius: float = RING_RADIUS
-    """Radius of the ring (m); the spawns stay at x = +-1 whatever it is. On 1.5 a
-    PPO ego learns to push a standing ant out within 2e6 steps, on 2.5 not in 7e6
-    (docs/games/ant_sumo.md)."""
+    """Radius of the ring (m), > 1; the spawns stay at x = +-1 whatever it is, so it
+    sets how far an ant must be pushed (docs/games/ant_sumo.md measures what
+    learners find on 1.5, 2 and 2.5)."""
     fall_height: float = FALL_HEIGHT
     """Torso height above the ring's top at or below which an ant has fallen."""
     win_reward: float = WIN_REWARD
