@@ -3,7 +3,7 @@ against a fixed opponent, with no learner in the loop.
 
     python benchmarks/ant_push.py                          # against the zero-action ant
     python benchmarks/ant_push.py --opponent scripted      # against the stance holder
-    python benchmarks/ant_push.py --population 256 --iterations 30 --noise 0.1
+    python benchmarks/ant_push.py --population 512 --iterations 30 --noise 0.1
 
 Trained egos tie 85-95% of their Ant games and never beat an ant that stands
 still (docs/games/ant_sumo.md). Whether that is the learner's failure or the
@@ -12,7 +12,7 @@ told by a search that needs no gradient: the cross-entropy method over a gait of
 eight sinusoids (per motor an amplitude, a phase and an offset; one shared
 frequency; 25 numbers), each candidate played for a whole game from the spawn
 against the fixed opponent. The fitness is the game's own outcome first (a win
-+100, the own ant's fall or ring-out -100), then how far the opponent's torso got
++100, a loss -100, both ants out on one step a tie, 0), then how far the opponent's torso got
 from the centre (its largest radius over the game, x 10): a push that falls
 short still ranks above standing still.
 
@@ -105,7 +105,7 @@ def main(argv=None):
     ap.add_argument("--opponent", choices=["zero", "scripted"], default="zero")
     ap.add_argument("--population", type=int, default=256)
     ap.add_argument("--elite", type=int, default=32)
-    ap.add_argument("--iterations", type=int, default=30)
+    ap.add_argument("--iterations", type=int, default=40)
     ap.add_argument(
         "--noise",
         type=float,
@@ -131,7 +131,7 @@ def main(argv=None):
     key = jax.random.key(args.seed)
     mean = jnp.zeros(N_PARAMS)
     std = jnp.full(N_PARAMS, 0.6)
-    rows, best = [], (-np.inf, None, None)
+    rows, best = [], (-np.inf, None)  # (fitness, parameters) of the best gait so far
     t0 = time.time()
     print(
         f"{'iter':>4} {'elite fit':>9} {'win':>5} {'tie':>5} {'loss':>5} "
@@ -160,7 +160,7 @@ def main(argv=None):
         }
         rows.append(row)
         if float(fit[i]) > best[0]:
-            best = (float(fit[i]), np.asarray(pop[i]), row)
+            best = (float(fit[i]), np.asarray(pop[i]))
         print(
             f"{it:4d} {row['elite_fitness']:9.1f} {row['win']:5.2f} {row['tie']:5.2f} "
             f"{row['loss']:5.2f} {row['best_opp_radius']:10.2f} {row['best_outcome']:12.0f} "
