@@ -191,16 +191,18 @@ part_det() {
 
 # One PPO ego trained against the zero-action ant alone (every scenario's opponent
 # GenOpt with zero actions) for 7e6 steps, on rings of radius 1.5, 2 and 2.5,
-# three at once: how far from the edge the push stops being learned.
+# three at once (RINGS picks them): how far from the edge the push stops being
+# learned. Each process gets a share of the card's memory: JAX's default takes 75%
+# of it in the first process, and the others run out.
 part_antring() {
-  local r
-  for r in 1.5 2.0 2.5; do
-    timeout "$limit" python train.py --env ant_sumo --algo gems_noop --genopt-prob 1.0 \
+  local r rings=${RINGS:-1.5 2.0 2.5}
+  for r in $rings; do
+    XLA_PYTHON_CLIENT_MEM_FRACTION=0.3 timeout "$limit" python train.py --env ant_sumo --algo gems_noop --genopt-prob 1.0 \
       --steps 7000000 --snapshot-every 0 --no-tensorboard --env-options "ring_radius=$r" \
       --out "$out/antring/r$r" > "$out/antring-r$r.log" 2>&1 &
   done
   wait
-  for r in 1.5 2.0 2.5; do echo "== ring $r"; tail -9 "$out/antring-r$r.log"; done
+  for r in $rings; do echo "== ring $r"; tail -9 "$out/antring-r$r.log"; done
 }
 
 # Pong at the paper's budget and seeds on the authors' code's schedule, all six

@@ -205,15 +205,21 @@ def train_argv(args, algo: str, run_dir: Path) -> list[str]:
 # reproduce.py stops them too.
 _CHILDREN: set[subprocess.Popen] = set()
 _CHILDREN_LOCK = threading.RLock()  # reentrant: the handler may interrupt a holder
+# Set by the SIGTERM handler: no training process starts after it.
+_STOPPING = threading.Event()
 
 
 def run_child(cmd: list[str], label: str | None = None, env: dict | None = None) -> int:
     """Run ``cmd`` to its end; its exit code. With ``label`` each line it prints
-    is prefixed by it (several processes share the terminal)."""
+    is prefixed by it (several processes share the terminal). After a SIGTERM it
+    starts nothing and answers 128 + SIGTERM."""
     pipe = {} if label is None else dict(stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    with subprocess.Popen(cmd, env=env, text=True, bufsize=1, **pipe) as proc:
-        with _CHILDREN_LOCK:
-            _CHILDREN.add(proc)
+    with _CHILDREN_LOCK:  # the check and the start as one step against the handler
+        if _STOPPING.is_set():
+            return 128 + signal.SIGTERM
+        proc = subprocess.Popen(cmd, env=env, text=True, bufsize=1, **pipe)
+        _CHILDREN.add(proc)
+    with proc:
         try:
             for line in proc.stdout if label is not None else ():
                 print(f"{label}: {line}", end="", flush=True)
@@ -229,15 +235,29 @@ def stop_children(signum, _frame) -> None:
     resumes from its last checkpoint on the next call; left running, it would go
     on writing a run folder that the next call resumes too."""
     with _CHILDREN_LOCK:
+        _STOPPING.set()
         procs = list(_CHILDREN)
     for proc in procs:
         proc.terminate()
+    deadline = time.monotonic() + 30  # one grace period for all, not one each
     for proc in procs:
         try:
-            proc.wait(timeout=30)
+            proc.wait(timeout=max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
             proc.kill()
     raise SystemExit(128 + signum)
+
+
+def train_all(methods: list[str], jobs: int, train_one) -> None:
+    """``train_one(method)`` for every method, ``jobs`` at once, in order. A stop
+    (SIGTERM, or a method's failure) cancels the methods not started yet; the
+    pool's plain exit would start each of them and wait for it to train."""
+    pool = ThreadPoolExecutor(max_workers=jobs)
+    try:
+        for done in [pool.submit(train_one, m) for m in methods]:
+            done.result()  # a failed method's SystemExit stops the command here
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def launch(argv: list[str], label: str | None = None, env: dict | None = None) -> int:
@@ -465,9 +485,7 @@ def main(argv=None):
         wall[f"{algo}_process"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        for done in [pool.submit(train_one, algo) for algo in methods]:
-            done.result()  # a failed method's SystemExit stops the command here
+    train_all(methods, args.jobs, train_one)
     wall = {k: wall[k] for k in (f"{a}_process" for a in methods)}  # methods' order
     seconds.update({m: training_seconds(out / m) for m in field})
     wall["training"] = time.perf_counter() - t0

@@ -594,3 +594,44 @@ def test_a_stopped_reproduce_stops_its_training_processes(tmp_path, label):
     else:
         os.kill(child_pid, signal.SIGKILL)
         pytest.fail("the training process outlived reproduce.py")
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_a_stopped_reproduce_starts_no_queued_method(tmp_path, jobs):
+    """SIGTERM while some methods train and others wait for a free job ends the
+    command at once: the waiting methods are never started (the thread pool's
+    plain exit would start each and wait for it to train to its end)."""
+    path = str(ROOT / "benchmarks/reproduce.py")
+    script = textwrap.dedent(
+        f"""
+        import importlib.util, signal, sys
+        spec = importlib.util.spec_from_file_location("reproduce", {path!r})
+        reproduce = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(reproduce)
+        signal.signal(signal.SIGTERM, reproduce.stop_children)
+
+        def train_one(method):
+            sleeper = (
+                f"import time; open({str(tmp_path)!r} + '/{{method}}', 'w').write('x'); "
+                "time.sleep(120)"
+            )
+            reproduce.run_child([sys.executable, "-c", sleeper])
+
+        reproduce.train_all(["a", "b", "c"], {jobs}, train_one)
+        """
+    )
+    started = time.monotonic()
+    proc = subprocess.Popen([sys.executable, "-c", script])
+    first = sorted("abc")[:jobs]
+    deadline = time.monotonic() + 60
+    while not all((tmp_path / m).is_file() for m in first) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    try:
+        code = proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        pytest.fail("reproduce.py went on after SIGTERM (a queued method was started)")
+    assert code == 128 + signal.SIGTERM
+    assert sorted(p.name for p in tmp_path.iterdir()) == first
+    assert time.monotonic() - started < 90
