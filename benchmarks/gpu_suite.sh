@@ -167,17 +167,16 @@ part_ant5ring() {
 }
 
 # Is a GPU run reproducible? GEMS on SimpleAdversary (5 seeds x 5e5 steps; DET_STEPS
-# sets the steps) trained twice with XLA's defaults and twice with
-# --xla_gpu_deterministic_ops=true; a pair is reproducible when its two
-# agent.msgpack files are the same bytes (on a CPU they are). Two runs of sa5's
-# command and seeds gave different tables on an H200.
+# sets the steps) trained twice with XLA's defaults and twice with --deterministic
+# (XLA's deterministic GPU ops); a pair is reproducible when its two agent.msgpack
+# files are the same bytes (on a CPU they are).
 part_det() {
   local mode i extra
   for mode in default deterministic; do
     extra=""
-    [ "$mode" = deterministic ] && extra="--xla_gpu_deterministic_ops=true"
+    [ "$mode" = deterministic ] && extra="--deterministic"
     for i in 1 2; do
-      XLA_FLAGS="${XLA_FLAGS:-} $extra" timeout "$limit" python train.py --env simple_adversary \
+      timeout "$limit" python train.py --env simple_adversary $extra \
         --steps "${DET_STEPS:-500000}" --num-seeds 5 --snapshot-every 0 --final-games 0 --no-tensorboard \
         --no-curves --out "$out/det/$mode-$i" | grep "done:"
     done

@@ -27,6 +27,7 @@ import os
 
 import jax
 import numpy as np
+from jax._src import xla_bridge  # the one place JAX says whether its backends exist
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 AXIS = "devices"
@@ -45,6 +46,27 @@ def initialize_distributed() -> None:
             process_id=int(os.environ["JAX_PROCESS_ID"]),
         )
     jax.distributed.initialize(**kwargs)
+
+
+DETERMINISTIC_FLAG = "--xla_gpu_deterministic_ops=true"
+
+
+def use_deterministic_ops() -> None:
+    """XLA's deterministic GPU kernels (``--xla_gpu_deterministic_ops``): reductions
+    and scatters in a fixed order, so two runs of one program and seed give the same
+    bytes. XLA reads the flag when JAX makes its backends (its first computation);
+    a flag added after that would change nothing, so that is an error. A no-op
+    where XLA_FLAGS already has it; CPU programs are deterministic either way."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "--xla_gpu_deterministic_ops" in flags:
+        return
+    if xla_bridge.backends_are_initialized():
+        raise ValueError(
+            "--deterministic: JAX has already computed something in this process, so "
+            "XLA would ignore the flag; start a fresh process, or set "
+            f"XLA_FLAGS={DETERMINISTIC_FLAG} before it starts"
+        )
+    os.environ["XLA_FLAGS"] = f"{flags} {DETERMINISTIC_FLAG}".strip()
 
 
 def make_mesh(num_devices: int | None) -> Mesh | None:

@@ -423,6 +423,11 @@ def train(config: TrainConfig, log=print, given: Collection[str] | None = None) 
     Raises ``ValueError``/:class:`~gemsjax.checkpoint.RunError` (bad settings or
     folder, before anything is made or compiled), :class:`TrainingDiverged`,
     :class:`SaveFailed` and :class:`TrainingInterrupted` (Ctrl-C)."""
+    # Before prepare(): resolving a configuration asks JAX for its backend, and
+    # XLA reads the flag only when it makes one. A resumed run keeps its own.
+    stored = ckpt.load_config(Path(config.resume)) if config.resume else config
+    if config.deterministic or stored.deterministic:
+        parallel.use_deterministic_ops()
     plan = prepare(config, given)
     check_available(plan.config)
     floor = watchdog_floor()

@@ -142,3 +142,59 @@ def test_the_states_that_wedged_the_cpu_client_are_made(env_name, scenarios, ste
             pytest.fail("making the states wedged the CPU client (no result in 120 s)")
         assert out.returncode == 0, out.stderr[-2000:]
         assert out.stdout.strip().splitlines()[-1] == "made"
+
+
+DETERMINISTIC_PROBE = """
+import os, sys
+import gemsjax.cli as c
+from gemsjax import run
+from gemsjax.config import TrainConfig
+c.configure_runtime()
+
+class Stop(Exception):
+    pass
+
+def stop(cfg):  # the first step after the flag: nothing has computed yet
+    raise Stop(os.environ.get("XLA_FLAGS", ""))
+
+run.check_available = stop
+config = TrainConfig(env="pong", steps=10_000, deterministic=sys.argv[1] != "0")
+if sys.argv[1] == "resume":  # a deterministic run resumed without the flag
+    os.makedirs(sys.argv[2] + "/run")
+    with open(sys.argv[2] + "/run/config.json", "w") as f:
+        f.write(config.to_json())
+    config = TrainConfig(resume=sys.argv[2] + "/run")
+try:
+    run.train(config)
+except Stop as e:
+    print("flags:", e)
+except Exception:  # the resume finds no checkpoint; the flag came before that
+    print("flags:", os.environ.get("XLA_FLAGS", ""))
+import jax.numpy as jnp
+assert float(jnp.ones(3).sum()) == 3.0
+from gemsjax import parallel
+try:
+    parallel.use_deterministic_ops()
+    print("late: accepted")
+except ValueError as e:
+    print("late:", "already computed" in str(e))
+"""
+
+
+@pytest.mark.parametrize("mode", ["1", "0", "resume"])
+def test_deterministic_sets_xlas_flag_before_jax_starts_and_refuses_after(mode, tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"
+    out = subprocess.run(
+        [sys.executable, "-c", DETERMINISTIC_PROBE, mode, str(tmp_path)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.splitlines()
+    on = mode != "0"
+    flags = next(line for line in out if line.startswith("flags:"))
+    assert ("--xla_gpu_deterministic_ops=true" in flags) == on
+    # After JAX has computed, the flag would be ignored: an error, unless it is
+    # already in XLA_FLAGS (then nothing to do).
+    assert out[-1] == ("late: accepted" if on else "late: True")
