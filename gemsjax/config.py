@@ -181,10 +181,9 @@ class TrainConfig:
     deterministic: bool = False
     """XLA's deterministic GPU ops, so that two runs of one command give the same
     agent bit for bit (on a GPU they otherwise drift apart from the first update:
-    reductions run in no fixed order); a CPU run is reproducible either way. On an
-    H100 it cost about a fifth of GEMS's training rate on SimpleAdversary
-    (docs/performance.md). Applied before JAX starts; a process that has already
-    computed with JAX refuses it."""
+    reductions run in no fixed order); a CPU run is reproducible either way. It
+    costs training speed (docs/performance.md measures how much). Applied before
+    JAX starts; a process that has already computed with JAX refuses it."""
     epochs_per_chunk: int = 5
     """Epochs per compiled call (between progress lines and checkpoints)."""
     scan_unroll: int = 1

@@ -58,8 +58,10 @@ def use_deterministic_ops() -> None:
     a flag added after that would change nothing, so that is an error. A no-op
     where XLA_FLAGS already has it; CPU programs are deterministic either way."""
     flags = os.environ.get("XLA_FLAGS", "")
-    if "--xla_gpu_deterministic_ops" in flags:
+    if DETERMINISTIC_FLAG in flags:
         return
+    if "--xla_gpu_deterministic_ops" in flags:
+        raise ValueError(f"--deterministic: XLA_FLAGS={flags!r} sets the flag otherwise")
     if xla_bridge.backends_are_initialized():
         raise ValueError(
             "--deterministic: JAX has already computed something in this process, so "

@@ -198,3 +198,13 @@ def test_deterministic_sets_xlas_flag_before_jax_starts_and_refuses_after(mode, 
     # After JAX has computed, the flag would be ignored: an error, unless it is
     # already in XLA_FLAGS (then nothing to do).
     assert out[-1] == ("late: accepted" if on else "late: True")
+
+
+def test_deterministic_refuses_a_contrary_xla_flag(monkeypatch):
+    from gemsjax import parallel
+
+    monkeypatch.setenv("XLA_FLAGS", "--xla_gpu_deterministic_ops=false")
+    with pytest.raises(ValueError, match="sets the flag otherwise"):
+        parallel.use_deterministic_ops()
+    monkeypatch.setenv("XLA_FLAGS", parallel.DETERMINISTIC_FLAG)
+    parallel.use_deterministic_ops()  # already on: nothing to do, even after JAX started
