@@ -554,6 +554,20 @@ def test_reproduce_shares_the_accelerator_between_jobs(monkeypatch):
     assert reproduce.child_env(3) is None  # the user's fraction is kept (inherited)
 
 
+def reproduce_preamble(path: str) -> str:
+    """A script's start that loads benchmarks/reproduce.py and installs its SIGTERM
+    handler, as its main() does."""
+    return textwrap.dedent(
+        f"""
+        import importlib.util, signal, sys, threading
+        spec = importlib.util.spec_from_file_location("reproduce", {path!r})
+        reproduce = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(reproduce)
+        signal.signal(signal.SIGTERM, reproduce.stop_children)
+        """
+    )
+
+
 @pytest.mark.parametrize("label", [None, "fsp"])
 def test_a_stopped_reproduce_stops_its_training_processes(tmp_path, label):
     """SIGTERM to reproduce.py ends the training processes it started (in a
@@ -564,13 +578,8 @@ def test_a_stopped_reproduce_stops_its_training_processes(tmp_path, label):
     sleeper = (
         f"import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); time.sleep(120)"
     )
-    script = textwrap.dedent(
+    script = reproduce_preamble(path) + textwrap.dedent(
         f"""
-        import importlib.util, signal, sys, threading
-        spec = importlib.util.spec_from_file_location("reproduce", {path!r})
-        reproduce = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(reproduce)
-        signal.signal(signal.SIGTERM, reproduce.stop_children)
         child = [sys.executable, "-c", {sleeper!r}]
         worker = threading.Thread(target=reproduce.run_child, args=(child, {label!r}), daemon=True)
         worker.start()
@@ -602,14 +611,8 @@ def test_a_stopped_reproduce_starts_no_queued_method(tmp_path, jobs):
     command at once: the waiting methods are never started (the thread pool's
     plain exit would start each and wait for it to train to its end)."""
     path = str(ROOT / "benchmarks/reproduce.py")
-    script = textwrap.dedent(
+    script = reproduce_preamble(path) + textwrap.dedent(
         f"""
-        import importlib.util, signal, sys
-        spec = importlib.util.spec_from_file_location("reproduce", {path!r})
-        reproduce = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(reproduce)
-        signal.signal(signal.SIGTERM, reproduce.stop_children)
-
         def train_one(method):
             sleeper = (
                 f"import time; open({str(tmp_path)!r} + '/{{method}}', 'w').write('x'); "
