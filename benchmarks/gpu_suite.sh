@@ -17,6 +17,7 @@
 #   benchmarks/gpu_suite.sh volley10w6 # all six methods x 10 seeds of Volley, the authors' code's schedule
 #   benchmarks/gpu_suite.sh sa5        # all six methods x 5 seeds of SimpleAdversary at the paper's 3.5e6
 #   benchmarks/gpu_suite.sh sa5psi     # GEMS with psi drawn afresh each generation against sa5's baselines
+#   benchmarks/gpu_suite.sh sa5abl     # GEMS and its six ablations x 5 seeds of SimpleAdversary at 3.5e6
 #   benchmarks/gpu_suite.sh ant5       # all six methods x 5 seeds of Ant sumo at the paper's 7e6, Table 8's PPO
 #   benchmarks/gpu_suite.sh ant5ring   # the six and GEMS's No-OP ablation on a ring of radius RING_R (1.5)
 #   benchmarks/gpu_suite.sh antring    # one PPO ego against the zero-action ant, rings of 1.5, 2, 2.5
@@ -225,6 +226,14 @@ part_volley10w6() {
 part_sa5() {
   timeout "$limit" python benchmarks/reproduce.py --env simple_adversary --seeds 5 --interim-marks 4 \
     --interim-games 50 --jobs "${JOBS:-3}" --out "$out/sa5"
+}
+
+# GEMS and its six ablations (paper 5.3) at SimpleAdversary's budget and seeds,
+# their own round robin with interim marks (the seven at once by default: each a
+# small program). Resumable.
+part_sa5abl() {
+  timeout "$limit" python benchmarks/reproduce.py --env simple_adversary --methods gems --ablations \
+    --seeds 5 --interim-marks 4 --interim-games 50 --jobs "${JOBS:-7}" --out "$out/sa5abl"
 }
 
 # GEMS with its start parameters drawn afresh each generation (the factor that
