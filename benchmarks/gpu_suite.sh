@@ -15,6 +15,7 @@
 #   benchmarks/gpu_suite.sh pong10w    # FSP, GC+FSP, GEMS x 10 seeds of Pong, the authors' code's schedule
 #   benchmarks/gpu_suite.sh pong10w6   # all six methods x 10 seeds of Pong, the authors' code's schedule
 #   benchmarks/gpu_suite.sh volley10w6 # all six methods x 10 seeds of Volley, the authors' code's schedule
+#   benchmarks/gpu_suite.sh volley10wabl # GEMS and its six ablations x 10 seeds of Volley, the same schedule
 #   benchmarks/gpu_suite.sh sa5        # all six methods x 5 seeds of SimpleAdversary at the paper's 3.5e6
 #   benchmarks/gpu_suite.sh sa5psi     # GEMS with psi drawn afresh each generation against sa5's baselines
 #   benchmarks/gpu_suite.sh sa5abl     # GEMS and its six ablations x 5 seeds of SimpleAdversary at 3.5e6
@@ -210,6 +211,15 @@ part_antring() {
 part_pong10w6() {
   timeout "$limit" python benchmarks/reproduce.py --env pong --seeds 10 --interim-marks 4 \
     --interim-games 50 --jobs "${JOBS:-3}" --out "$out/pong10w6" \
+    --train-args "--epoch-steps 0 --checkpoint-steps 10000"
+}
+
+# GEMS and its six ablations (paper 5.3) on Volley at the paper's budget and seeds
+# and the authors' code's schedule, where GEMS leads the six methods: which of its
+# parts the lead needs. Their own round robin. Resumable.
+part_volley10wabl() {
+  timeout "$limit" python benchmarks/reproduce.py --env volley --methods gems --ablations \
+    --seeds 10 --interim-marks 4 --interim-games 50 --jobs "${JOBS:-4}" --out "$out/volley10wabl" \
     --train-args "--epoch-steps 0 --checkpoint-steps 10000"
 }
 
