@@ -6,10 +6,12 @@
 #   benchmarks/gpu_suite.sh batches    # GEMS Volley/SimpleAdversary 1024x16, ant_sumo 300x8
 #   benchmarks/gpu_suite.sh pong1      # one seed of GEMS Pong at 7e6, the defaults (700 generations)
 #   benchmarks/gpu_suite.sh pong1w     # the same with whole-episode epochs (117 generations)
-#   benchmarks/gpu_suite.sh pong1c     # the defaults in chunks of 35 generations, not 5
+#   benchmarks/gpu_suite.sh pong1c     # the defaults with --epochs-per-chunk 35 given (a GPU's default now)
+#   benchmarks/gpu_suite.sh pong1c5    # the defaults in chunks of 5 generations (the CPU's default)
 #   benchmarks/gpu_suite.sh pong1u     # the defaults with --scan-unroll 4
 #   benchmarks/gpu_suite.sh pong1r     # the defaults with --opponent-rows carry (GPU default: gather)
 #   benchmarks/gpu_suite.sh pong1g     # the defaults with while loops in CUDA graphs
+#   benchmarks/gpu_suite.sh pong1rg    # --opponent-rows carry with while loops in CUDA graphs
 #   benchmarks/gpu_suite.sh psro       # PSRO's payoff row at 64-700 filled slots, 10 seeds, per call plan
 #   benchmarks/gpu_suite.sh sac        # GEMS+SAC against SAC's updates alone and the anchor
 #   benchmarks/gpu_suite.sh pong10w    # FSP, GC+FSP, GEMS x 10 seeds of Pong, the authors' code's schedule
@@ -64,9 +66,11 @@ pong1() {
 
 part_pong1() { pong1 --out "$out/pong1"; }
 part_pong1w() { pong1 --epoch-steps 0 --epochs-per-chunk 20 --out "$out/pong1-whole"; }
-# The defaults in 20 compiled calls of 35 generations, not 140 of 5: what the
+# 20 compiled calls of 35 generations (a GPU's default for this run), against 140 of 5: what the
 # calls' dispatch and metrics transfers cost at 700 generations.
 part_pong1c() { pong1 --epochs-per-chunk 35 --out "$out/pong1-chunk35"; }
+# 140 calls of 5 generations, the chunk a CPU takes by default.
+part_pong1c5() { pong1 --epochs-per-chunk 5 --out "$out/pong1-chunk5"; }
 
 # The same run with each env's opponent parameters carried through a rollout and
 # refreshed in a loop for the envs that take a new scenario (the CPU's default;
@@ -84,6 +88,13 @@ part_pong1u() { pong1 --scan-unroll 4 --out "$out/pong1-unroll4"; }
 part_pong1g() {
   XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
     pong1 --out "$out/pong1-graphs"
+}
+
+# Carried opponent rows with the same graphs: the refresh loop's trip count is
+# then read on the GPU, not by the host at every env step.
+part_pong1rg() {
+  XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
+    pong1 --opponent-rows carry --out "$out/pong1-carry-graphs"
 }
 
 # PSRO's evaluation after a generation (its newest checkpoint against every

@@ -183,12 +183,11 @@ def train_argv(args, algo: str, run_dir: Path) -> list[str]:
     of a folder that has a config.json (a run with no checkpoint yet starts again)."""
     if (run_dir / CONFIG).is_file():
         argv = ["--resume", str(run_dir), "--steps", str(args.steps)]
-        argv += ["--epochs-per-chunk", str(args.epochs_per_chunk)]
     else:
         argv = ["--env", args.env, "--algo", algo, "--steps", str(args.steps)]
         argv += ["--seed", str(args.seed), "--num-seeds", str(args.seeds)]
         argv += ["--envs-per-scenario", str(args.envs_per_scenario)]
-        argv += ["--epochs-per-chunk", str(args.epochs_per_chunk), "--out", str(run_dir)]
+        argv += ["--out", str(run_dir)]
         if args.scenarios is not None:
             argv += ["--scenarios", str(args.scenarios)]
         if args.library_capacity:
@@ -198,6 +197,8 @@ def train_argv(args, algo: str, run_dir: Path) -> list[str]:
             prefix = "--sac" if args.learner == "sac" else "--ppo"
             argv += [f"{prefix}.hidden", str(args.hidden), str(args.hidden)]
         argv += args.train_args.split()
+    if args.epochs_per_chunk:
+        argv += ["--epochs-per-chunk", str(args.epochs_per_chunk)]
     return argv + (["--quiet"] if args.quiet else [])
 
 
@@ -388,9 +389,9 @@ def main(argv=None):
     ap.add_argument(
         "--epochs-per-chunk",
         type=int,
-        default=8,
-        help="epochs per compiled call; keep a chunk's steps under the interim interval so "
-        "that no interim mark is skipped",
+        default=None,
+        help="epochs per compiled call (default: the trainer's, which keeps a chunk within "
+        "one snapshot interval so that no interim mark is skipped)",
     )
     ap.add_argument(
         "--library-capacity",

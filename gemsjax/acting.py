@@ -62,15 +62,40 @@ class Seats(NamedTuple):
 
     @staticmethod
     def of(ego_mask: jax.Array, team_size: int) -> Seats:
-        """Seats from the ego's agents, bool ``[*B, N]`` (``env.ego_mask(psi)``)."""
+        """Seats from the ego's agents, bool ``[*B, N]`` (``env.ego_mask(psi)``).
+
+        Each side's agents in index order, then the other side's as padding: the
+        order of a stable ``argsort`` of the mask, computed from running counts
+        (no sort: it runs at every env step of the pool, where a sort kernel and
+        its gathers cost more than the few agents they order)."""
         n = ego_mask.shape[-1]
-        ego_idx = jnp.argsort(~ego_mask, axis=-1, stable=True)[..., :team_size]
-        opp_idx = jnp.argsort(ego_mask, axis=-1, stable=True)[..., :team_size]
-        ego_valid = jnp.take_along_axis(ego_mask, ego_idx, -1)
-        opp_valid = ~jnp.take_along_axis(ego_mask, opp_idx, -1)
-        ego_onehot = jax.nn.one_hot(ego_idx, n) * ego_valid[..., None]
-        opp_onehot = jax.nn.one_hot(opp_idx, n) * opp_valid[..., None]
-        return Seats(ego_idx, ego_valid, opp_idx, opp_valid, ego_onehot, opp_onehot)
+        seat = jnp.arange(team_size, dtype=jnp.int32)
+        agent = jnp.arange(n, dtype=jnp.int32)
+
+        def running(x):  # [*B, N] int: the sum of x over the agents before each
+            # Unrolled over the few agents: elementwise adds fuse with the rest,
+            # where a cumulative sum or a reduction is a kernel of its own.
+            out, acc = [], jnp.zeros_like(x[..., 0])
+            for i in range(n):
+                out.append(acc)
+                acc = acc + x[..., i]
+            return jnp.stack(out, -1), acc
+
+        def side(mine):  # seats of the side ``mine`` marks: index, valid, one-hot
+            before, count = running(mine.astype(jnp.int32))  # own agents before n
+            others = agent - before  # the other side's agents before n
+            order = jnp.where(mine, before, count[..., None] + others)  # agent n's place
+            at = order[..., None, :] == seat[:, None]  # [*B, T, N]: seat t holds agent n
+            idx = jnp.zeros(at.shape[:-1], jnp.int32)
+            for i in range(1, n):
+                idx = idx + i * at[..., i]
+            valid = seat < count[..., None]
+            return idx, valid, at * valid[..., None]
+
+        ego_idx, ego_valid, ego_at = side(ego_mask)
+        opp_idx, opp_valid, opp_at = side(~ego_mask)
+        f = jnp.float32
+        return Seats(ego_idx, ego_valid, opp_idx, opp_valid, ego_at.astype(f), opp_at.astype(f))
 
     def broadcast(self, shape: tuple[int, ...]) -> Seats:
         """The same seats for a batch of shape ``shape`` whose leading axes are this

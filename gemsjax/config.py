@@ -184,8 +184,13 @@ class TrainConfig:
     reductions run in no fixed order); a CPU run is reproducible either way. It
     costs training speed (docs/performance.md measures how much). Applied before
     JAX starts; a process that has already computed with JAX refuses it."""
-    epochs_per_chunk: int = 5
-    """Epochs per compiled call (between progress lines and checkpoints)."""
+    epochs_per_chunk: int | None = None
+    """Epochs per compiled call (between progress lines and checkpoints). None: 5
+    on a CPU; on an accelerator a twentieth of the run's epochs (at least 5), no
+    more than one snapshot interval holds, so that no interim mark is skipped: a
+    GPU call of a small run is short, and each costs a dispatch and a metrics
+    transfer (one seed of Pong at 7e6 steps: 140 calls of 5 took 1.3 s more than
+    20 of 35 on an H100, docs/performance.md)."""
     scan_unroll: int = 1
     """Iterations unrolled per loop trip in the rollout's env-step scan, PPO's
     minibatch scan and SAC's gradient-step scan (lax.scan's unroll): on a GPU a
@@ -347,6 +352,16 @@ def library_slots(config: TrainConfig) -> int:
     if config.checkpoint_steps:
         return config.num_epochs * config.steps_per_epoch // config.checkpoint_steps + 1
     return config.num_epochs + 1
+
+
+def default_chunk(config: TrainConfig, backend: str) -> int:
+    """``--epochs-per-chunk``'s default on ``backend`` (see the field)."""
+    if backend == "cpu":
+        return 5
+    chunk = max(5, config.num_epochs // 20)
+    if config.snapshot_every:
+        chunk = min(chunk, max(1, config.snapshot_every // config.steps_per_epoch))
+    return chunk
 
 
 def library_overwrites(config: TrainConfig) -> str | None:
@@ -516,6 +531,8 @@ def resolve(config: TrainConfig) -> TrainConfig:
     # The budget decides (the epochs are known now; an empty epoch is refused below).
     if cfg.library_capacity is None and cfg.steps_per_epoch >= 1:
         cfg = dataclasses.replace(cfg, library_capacity=library_slots(cfg))
+    if cfg.epochs_per_chunk is None and cfg.steps_per_epoch >= 1:
+        cfg = dataclasses.replace(cfg, epochs_per_chunk=default_chunk(cfg, jax.default_backend()))
     _check(cfg, env)
     return cfg
 
@@ -606,7 +623,7 @@ def _check(c: TrainConfig, env) -> None:
         f"--genopt-prob must be a probability in [0, 1] (or None: uniform over GenOpt and "
         f"the checkpoints), got {prob!r}",
     )
-    need(c.epochs_per_chunk >= 1, "--epochs-per-chunk must be >= 1")
+    need(c.epochs_per_chunk is None or c.epochs_per_chunk >= 1, "--epochs-per-chunk must be >= 1")
     need(c.scan_unroll >= 1, f"--scan-unroll must be >= 1, got {c.scan_unroll}")
     need(
         c.opponent_rows in OPPONENT_ROWS,

@@ -550,21 +550,27 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState, seed_axis: str | None = No
         outcome = jnp.where(done, info["outcome"], 0.0)
         # An episode's end per env (won, lost, ended), credited once a rollout.
         ended = jnp.stack([outcome > 0, outcome < 0, done], -1)  # [B, 3]
-        ret_sum = ret_sum + ((ego_reward * weight).sum(-1) / jnp.maximum(weight.sum(-1), 1)).sum()
+        # Per env, summed over envs once a generation: a reduction at every step is
+        # a kernel of its own on a GPU.
+        ret_sum = ret_sum + (ego_reward * weight).sum(-1) / jnp.maximum(weight.sum(-1), 1)
         learn = weight * pool.learn_weight[:, None]
         tr = _transitions(explorer, seats, step, obs, ego_obs, action, ego_reward, learn, extras)
         # The finished envs were restarted from their reservation: they play it now
         # and reserve the next queue positions, in env order.
         pool = pool.replace(env_state=env_state, obs=obs, t=jnp.where(done, 0, pool.t + 1))
         pool = _begin(pool, done, reserved, sc, learn_m, gen)
-        rank = jnp.cumsum(done.astype(jnp.int32)) - 1
-        reserved = jnp.where(done, queue(pointer + rank), reserved)
-        pointer = pointer + done.sum(dtype=jnp.int32)
+        ends = jnp.cumsum(done.astype(jnp.int32))  # its last entry: the envs done
+        reserved = jnp.where(done, queue(pointer + ends - 1), reserved)
+        pointer = pointer + ends[-1]
         pool = pool.replace(env_state=pool.env_state.replace(psi=restart_psi(reserved)))
         if carry_rows:
             opp_params = refresh_rows(lib, opp_params, done, pool.scenario.opponent, seed_axis)
         carry = (ls, env_steps, pool, reserved, pointer, ret_sum, opp_params)
-        return carry, (tr, credit, weight, ended)
+        # One array a step for the credit, not three (each is a write of its own):
+        # the scenario credited (exact in float32), the episode ends, the seats' weight.
+        f32 = jnp.float32
+        book = jnp.concatenate([credit[:, None].astype(f32), ended.astype(f32), weight], -1)
+        return carry, (tr, book)
 
     def rollout(carry, x):
         ls, pool, reserved, pointer, counts, regret_sum, credit_w = carry
@@ -575,7 +581,7 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState, seed_axis: str | None = No
         wins, losses, episodes, ret_sum = counts
         # [B, ...], once a rollout (cfg.opponent_rows "carry")
         opp_params = library.gather(lib, pool.scenario.opponent) if carry_rows else None
-        (ls, _, pool, reserved, pointer, ret_sum, _), (tr, credit, weight, ended) = jax.lax.scan(
+        (ls, _, pool, reserved, pointer, ret_sum, _), (tr, book) = jax.lax.scan(
             env_step,
             (ls, env_steps, pool, reserved, pointer, ret_sum, opp_params),
             step_keys,
@@ -585,8 +591,9 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState, seed_axis: str | None = No
         ls, adv, stats = explorer.learn(k_upd, ls, tr, last_obs, env_steps)
         # Per scenario, over the rollout's L x B env steps: one scatter a rollout,
         # not one a step (the counts are integers: the same sums in any order).
-        credit = credit.reshape(-1)
-        per_bin = jax.ops.segment_sum(ended.reshape(-1, 3).astype(jnp.float32), credit, bins)
+        credit = book[..., 0].astype(jnp.int32).reshape(-1)
+        ended, weight = book[..., 1:4], book[..., 4:]
+        per_bin = jax.ops.segment_sum(ended.reshape(-1, 3), credit, bins)
         counts = (wins + per_bin[:, 0], losses + per_bin[:, 1], episodes + per_bin[:, 2], ret_sum)
         positive = (jnp.maximum(adv, 0.0) * weight).sum(-1).reshape(-1)  # [L * B]
         regret_sum = regret_sum + jax.ops.segment_sum(positive, credit, bins)
@@ -594,7 +601,7 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState, seed_axis: str | None = No
         return (ls, pool, reserved, pointer, counts, regret_sum, credit_w), stats
 
     zeros = jnp.zeros((bins,), jnp.float32)
-    counts = (zeros, zeros, zeros, jnp.zeros((), jnp.float32))
+    counts = (zeros, zeros, zeros, jnp.zeros((B,), jnp.float32))
     carry = (ts.learner, pool, reserved, pointer, counts, zeros, zeros)
     roll_keys = jax.random.split(k_roll, cfg.rollouts_per_epoch)
     index = jnp.arange(cfg.rollouts_per_epoch, dtype=jnp.int32)
@@ -613,7 +620,7 @@ def _pool_epoch(learner: Learner, ts: PoolTrainState, seed_axis: str | None = No
     lib, new_cur, env_steps, metrics = _end_generation(
         learner, ts, k_cur, sc, ls, ts.library, stats, per_scenario,
         wins=wins_b.sum(), losses=losses_b.sum(), episodes=episodes_b.sum(),
-        carried=episodes_b[M], return_sum=ret_sum,
+        carried=episodes_b[M], return_sum=ret_sum.sum(),
     )  # fmt: skip
     new_ts = PoolTrainState(
         learner=ls,

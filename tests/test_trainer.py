@@ -10,12 +10,14 @@ import numpy as np
 import pytest
 import tyro
 from helpers import tiny_config
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import envs_jax
 import train as train_cli
 from gemsjax import acting, checkpoint, evaluation, genome, load_agent, trainer
 from gemsjax.checkpoint import CHECKPOINT, RunError, atomic_write
-from gemsjax.config import PPOConfig, TrainConfig, resolve
+from gemsjax.config import PPOConfig, TrainConfig, default_chunk, resolve
 from gemsjax.curricula import Curriculum
 from gemsjax.evaluation.runs import load_runs
 from gemsjax.run import TrainingDiverged, train
@@ -42,6 +44,23 @@ def test_seats_pad_sides():
     np.testing.assert_array_equal(ego_valid, [[True, False], [True, True]])
     np.testing.assert_array_equal(opp_idx, [[1, 2], [0, 1]])
     np.testing.assert_array_equal(opp_valid, [[True, True], [True, False]])
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.lists(st.booleans(), min_size=1, max_size=6), min_size=1, max_size=5), st.data())
+def test_seats_match_a_stable_argsort(rows, data):
+    """Seats.of against NumPy's stable argsort of the mask (the order it documents)."""
+    n = min(len(r) for r in rows)
+    mask = np.array([r[:n] for r in rows])
+    team = data.draw(st.integers(1, n))
+    seats = acting.Seats.of(jnp.asarray(mask), team)
+    for side, mine in (("ego", mask), ("opp", ~mask)):
+        want = np.argsort(~mine, axis=-1, kind="stable")[:, :team]
+        valid = np.take_along_axis(mine, want, -1)
+        onehot = np.eye(n)[want] * valid[..., None]
+        np.testing.assert_array_equal(getattr(seats, f"{side}_idx"), want)
+        np.testing.assert_array_equal(getattr(seats, f"{side}_valid"), valid)
+        np.testing.assert_array_equal(getattr(seats, f"{side}_onehot"), onehot)
 
 
 @pytest.mark.slow
@@ -314,3 +333,18 @@ def test_the_trainer_keeps_the_curriculum_contract():
     np.testing.assert_array_equal(np.asarray(metrics.genopt_share)[0], [1.0, 1.0, 1.0])
     np.testing.assert_array_equal(np.asarray(metrics.extra_steps)[0], [7.0, 14.0, 21.0])
     np.testing.assert_array_equal(np.asarray(metrics.library_size)[0], [2.0, 3.0, 4.0])
+
+
+def test_default_chunk_spans_a_twentieth_within_a_snapshot_interval():
+    """--epochs-per-chunk's default: 5 on a CPU; on an accelerator a twentieth of
+    the run, at least 5, and never a chunk that could cross two snapshot marks."""
+    pong = resolve(TrainConfig(env="pong", steps=7_000_000, epochs_per_chunk=1))
+    assert pong.steps_per_epoch == 10_000 and pong.num_epochs == 700
+    assert default_chunk(pong, "cpu") == 5
+    assert default_chunk(pong, "gpu") == 35  # 20 calls
+    short = dataclasses.replace(pong, steps=300_000)
+    assert default_chunk(short, "gpu") == 5
+    for snap in (120_000, 10_000, 5_000):
+        chunk = default_chunk(dataclasses.replace(pong, snapshot_every=snap), "gpu")
+        assert chunk == max(1, snap // 10_000) and chunk * 10_000 <= max(snap, 10_000)
+    assert resolve(TrainConfig(env="pong", steps=7_000_000)).epochs_per_chunk == 5  # this CPU
