@@ -18,6 +18,7 @@
 #   benchmarks/gpu_suite.sh pong10w6   # all six methods x 10 seeds of Pong, the authors' code's schedule
 #   benchmarks/gpu_suite.sh volley10w6 # all six methods x 10 seeds of Volley, the authors' code's schedule
 #   benchmarks/gpu_suite.sh volley10wabl # GEMS and its six ablations x 10 seeds of Volley, the same schedule
+#   benchmarks/gpu_suite.sh pong10wabl # GEMS and its six ablations x 10 seeds of Pong, the authors' code's schedule
 #   benchmarks/gpu_suite.sh sa5        # all six methods x 5 seeds of SimpleAdversary at the paper's 3.5e6
 #   benchmarks/gpu_suite.sh sa5psi     # GEMS with psi drawn afresh each generation against sa5's baselines
 #   benchmarks/gpu_suite.sh sa5abl     # GEMS and its six ablations x 5 seeds of SimpleAdversary at 3.5e6
@@ -30,6 +31,8 @@
 #   benchmarks/gpu_suite.sh pool20m50  # GEMS with 50 scenarios against pool20's baselines
 #   benchmarks/gpu_suite.sh pool20ring # pool20 with a library ring of RING (default 16) checkpoints
 #   benchmarks/gpu_suite.sh sacrr      # FSP, GC+FSP, GEMS on SAC (ratio 1) and PPO, 1e6 steps x 5 seeds
+#   benchmarks/gpu_suite.sh acm5       # ACM, all six methods x 5 seeds x 3e5 steps, 60 s games (the CPU table's budget)
+#   benchmarks/gpu_suite.sh acm5abl    # GEMS's six ablations x 5 seeds against acm5's six (paper Table 2): after acm5
 #   benchmarks/gpu_suite.sh volley10   # Volley, 4 methods x 10 seeds x 7e6, the defaults (1e4-step generations)
 #   benchmarks/gpu_suite.sh volley10w  # the same with whole-episode generations, a checkpoint every 1e4 steps
 #   benchmarks/gpu_suite.sh pong1 sac pong6
@@ -234,6 +237,14 @@ part_volley10wabl() {
     --train-args "--epoch-steps 0 --checkpoint-steps 10000"
 }
 
+# The same on Pong (the paper's second ablation game here, its section 5.3), at
+# the schedule of Pong's six-method table above (pong10w6). Resumable.
+part_pong10wabl() {
+  timeout "$limit" python benchmarks/reproduce.py --env pong --methods gems --ablations \
+    --seeds 10 --interim-marks 4 --interim-games 50 --jobs "${JOBS:-4}" --out "$out/pong10wabl" \
+    --train-args "--epoch-steps 0 --checkpoint-steps 10000"
+}
+
 # Volley at the paper's budget and seeds on the authors' code's schedule, all six
 # methods (volley10w's four, PSRO and MAESTRO), in a folder of its own.
 part_volley10w6() {
@@ -299,6 +310,43 @@ part_sacrr() {
       --learner "$learner" --seeds 5 --steps 1000000 --interim-marks 2 --interim-games 50 \
       --jobs "${JOBS:-3}" --out "$out/rr1e6-$learner"
   done
+}
+
+# ACM's six methods at the paper's seeds (5) and the 2-core CPU table's budget
+# (3e5 steps, 60 s games, 32 scenarios x 2 envs: docs/results.md), on the
+# machine's cores (JSBSim runs there, one bridge worker a core; one method at a
+# time). MAESTRO trains with a buffer of 64 levels (with Table 9's 1,000 it
+# never replays at this budget). Resumable: a second call continues. ACM_FLAGS
+# replaces the budget flags (a smaller check).
+ACM_FLAGS=${ACM_FLAGS:-"--seeds 5 --steps 300000 --scenarios 32 --envs-per-scenario 2 --games 20"}
+part_acm5() {
+  timeout "$limit" python benchmarks/reproduce.py --env acm --methods fsp gems gc_fsp psro spdl_fsp \
+    $ACM_FLAGS --interim-marks 2 --interim-games 20 --train-only --out "$out/acm5" \
+    --train-args "--env-options max_time=60" &&
+    timeout "$limit" python benchmarks/reproduce.py --env acm --methods fsp gems gc_fsp psro spdl_fsp maestro \
+      $ACM_FLAGS --interim-marks 2 --interim-games 20 --out "$out/acm5" \
+      --train-args "--env-options max_time=60 --algo-options buffer=64"
+}
+
+# GEMS's six ablations, the same budget and seeds, each played against acm5's six
+# trained methods and the references only (--field: Table 2's "against the fully
+# trained baselines"), in acm5's folder. NoGenetic (MAESTRO's level replay inside
+# GEMS) takes MAESTRO's buffer of 64. Run after acm5; resumable.
+part_acm5abl() {
+  local m
+  for m in fsp gems gc_fsp psro spdl_fsp maestro; do
+    [ -f "$out/acm5/$m/agent.msgpack" ] ||
+      { echo "acm5abl: run acm5 first (no finished $out/acm5/$m)" >&2; return 1; }
+  done
+  timeout "$limit" python benchmarks/reproduce.py --env acm --methods gems_noregret gems_nocrossover \
+    gems_novic gems_nogenopt gems_noop $ACM_FLAGS --interim-marks 0 --train-only --out "$out/acm5" \
+    --train-args "--env-options max_time=60" &&
+    timeout "$limit" python benchmarks/reproduce.py --env acm --methods gems_nogenetic $ACM_FLAGS \
+      --interim-marks 0 --train-only --out "$out/acm5" \
+      --train-args "--env-options max_time=60 --algo-options buffer=64" &&
+    timeout "$limit" python benchmarks/reproduce.py --env acm --methods gems_noregret gems_nogenetic \
+      gems_nocrossover gems_novic gems_nogenopt gems_noop --field fsp psro gc_fsp spdl_fsp maestro gems \
+      $ACM_FLAGS --interim-marks 0 --out "$out/acm5" --train-args "--env-options max_time=60"
 }
 
 [ "$#" -ge 1 ] || { sed -n "2,/^[^#]/{/^#/p}" "$0"; exit 2; }
