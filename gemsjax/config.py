@@ -189,8 +189,7 @@ class TrainConfig:
     on a CPU; on an accelerator a twentieth of the run's epochs (at least 5), no
     more than one snapshot interval holds, so that no interim mark is skipped: a
     GPU call of a small run is short, and each costs a dispatch and a metrics
-    transfer (one seed of Pong at 7e6 steps: 140 calls of 5 took 1.3 s more than
-    20 of 35 on an H100, docs/performance.md)."""
+    transfer (docs/performance.md measures what the calls cost)."""
     scan_unroll: int = 1
     """Iterations unrolled per loop trip in the rollout's env-step scan, PPO's
     minibatch scan and SAC's gradient-step scan (lax.scan's unroll): on a GPU a
