@@ -31,6 +31,7 @@
 #   benchmarks/gpu_suite.sh pool20m50  # GEMS with 50 scenarios against pool20's baselines
 #   benchmarks/gpu_suite.sh pool20ring # pool20 with a library ring of RING (default 16) checkpoints
 #   benchmarks/gpu_suite.sh sacrr      # FSP, GC+FSP, GEMS on SAC (ratio 1) and PPO, 1e6 steps x 5 seeds
+#   benchmarks/gpu_suite.sh sac10w     # FSP, GC+FSP, GEMS on SAC (ratio 1/8) x 10 seeds x 7e6, the authors' code's schedule
 #   benchmarks/gpu_suite.sh acm5       # ACM, all six methods x 5 seeds x 3e5 steps, 60 s games (the CPU table's budget)
 #   benchmarks/gpu_suite.sh acm5abl    # GEMS's six ablations x 5 seeds against acm5's six (paper Table 2): after acm5
 #   benchmarks/gpu_suite.sh volley10   # Volley, 4 methods x 10 seeds x 7e6, the defaults (1e4-step generations)
@@ -310,6 +311,22 @@ part_sacrr() {
       --learner "$learner" --seeds 5 --steps 1000000 --interim-marks 2 --interim-games 50 \
       --jobs "${JOBS:-3}" --out "$out/rr1e6-$learner"
   done
+}
+
+# FSP, GC+FSP and GEMS on SAC at the paper's budget and seeds (7e6 x 10), on the
+# authors' code's schedule (pong10w is the same three on PPO), SAC at Table 8's
+# batch (256) and replay (1e6) with one gradient step every 8 env steps
+# (SAC_RATIO=0.125): the paper's one a step is about 28 minutes of training a
+# method on an H100, beyond a device session. One method at a time (SAC's
+# sequential updates run slower side by side), a resume checkpoint every 8
+# generations (each holds ten 1e6 replay buffers). Resumable. SAC_FLAGS
+# replaces the budget flags (a smaller check).
+SAC_FLAGS=${SAC_FLAGS:-"--seeds 10"}
+part_sac10w() {
+  timeout "$limit" python benchmarks/reproduce.py --env pong --methods fsp gc_fsp gems \
+    --learner sac $SAC_FLAGS --interim-marks 4 --interim-games 50 --jobs "${JOBS:-1}" \
+    --out "$out/sac10w" --train-args "--epoch-steps 0 --checkpoint-steps 10000 \
+    --epochs-per-chunk 8 --sac.updates-per-step ${SAC_RATIO:-0.125}"
 }
 
 # ACM's six methods at the paper's seeds (5) and the 2-core CPU table's budget
