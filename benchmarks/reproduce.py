@@ -436,10 +436,10 @@ def main(argv=None):
     ap.add_argument(
         "--max-games-per-call",
         type=int,
-        default=tournament.DEFAULT_MAX_GAMES_PER_CALL,
+        default=None,
         help="most games in one compiled round-robin call: the pairs of a call are "
         "cached when it returns, so smaller calls resume a stopped round robin closer "
-        "to where it stopped",
+        "to where it stopped (default: the game's limit, ACM 4096; else 65536)",
     )
     ap.add_argument(
         "--train-only",
@@ -454,7 +454,7 @@ def main(argv=None):
     args.steps = args.steps or PAPER_BUDGET.get(args.env, 7_000_000)
     if args.jobs < 1:
         ap.error(f"--jobs must be >= 1, got {args.jobs}")
-    if args.max_games_per_call < 1:
+    if args.max_games_per_call is not None and args.max_games_per_call < 1:
         ap.error(f"--max-games-per-call must be >= 1, got {args.max_games_per_call}")
     if args.interim_marks is not None and args.interim_marks < 0:
         ap.error(f"--interim-marks must be >= 0, got {args.interim_marks}")

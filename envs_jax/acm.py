@@ -176,6 +176,9 @@ class ACM(Env):
     persistent_state = False
     role_swap_is_mirror = False  # the ego_* and opp_* genes follow the roles
     episode_flags = ("crashed",)
+    # A game is a JSBSim simulator in a bridge worker, about 1 MB of host memory:
+    # a 33-player round robin of 20 games a pair held 21,780 at once (21 GB).
+    max_games_per_call = 4096
 
     def scripted_action(self, obs):
         return pursuit_action(obs)

@@ -260,6 +260,11 @@ class Env(abc.ABC):
     opponent). Then, between deterministic players, a vs b on ``psi`` and b vs a
     on the flipped ``psi`` are one game, and the round robin plays it once. ACM:
     False (its genes set the ego's start and the opponent's)."""
+    max_games_per_call: ClassVar[int | None] = None
+    """Most games one compiled call of a round robin holds unless its caller sets
+    it (None: the evaluator's own limit). For games whose state lives in host
+    memory (ACM: a JSBSim simulator, about 1 MB a game); a smaller call also
+    reports progress and caches its pairs sooner. Chunks play the same games."""
     episode_flags: ClassVar[tuple[str, ...]] = ()
     """Keys of bool ``[num_agents]`` entries of ``info``; evaluation records, per
     episode, whether one was set for an ego agent on the step the episode ended

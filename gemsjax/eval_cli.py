@@ -91,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="N",
         help="most games in one compiled call; lower it if the accelerator runs out of "
-        "memory (default: 65536)",
+        "memory (default: the game's limit, ACM 4096; else 65536)",
     )
     p.add_argument(
         "--interim",
@@ -175,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
             self_matches=not args.no_self_matches,
             challengers=args.challengers,
             cache=args.cache,
-            max_games_per_call=args.max_games_per_call or tournament.DEFAULT_MAX_GAMES_PER_CALL,
+            max_games_per_call=args.max_games_per_call,
             log=log,
         )
         out = Path(

@@ -113,6 +113,23 @@ def test_chunked_calls_give_the_same_games(rr, runs):
     np.testing.assert_allclose(chunked.ego_return, rr.ego_return)
 
 
+def test_a_games_call_limit_chunks_the_round_robin(rr, runs, monkeypatch):
+    # A game that caps its calls (ACM: host simulators) is played in chunks of its
+    # cap when the caller gives none, the same games; a caller's value wins.
+    monkeypatch.setattr(type(envs_jax.make("pong")), "max_games_per_call", 5 * GAMES + 3)
+    capped, given = [], []
+    chunked = tournament.round_robin(rr.runs, games=GAMES, include_scripted=True, log=capped.append)
+    tournament.round_robin(
+        rr.runs, games=GAMES, include_scripted=True, max_games_per_call=10**6, log=given.append
+    )
+    played = lambda lines: [line for line in lines if line.startswith("played")]  # noqa: E731
+    pairs = int(played(given)[-1].split()[1].split("/")[1])
+    assert len(played(given)) == 1
+    assert len(played(capped)) == -(-pairs // 5)  # 5 pairs of GAMES games a call
+    np.testing.assert_array_equal(chunked.outcome, rr.outcome)
+    np.testing.assert_allclose(chunked.ego_return, rr.ego_return)
+
+
 def test_mirrored_pairs_are_played_once_and_equal_playing_both(rr):
     lines = []
     both = tournament.round_robin(

@@ -269,7 +269,7 @@ def round_robin(
     mirror: bool = True,
     challengers: Sequence[str] = (),
     cache: str | Path | None = None,
-    max_games_per_call: int = DEFAULT_MAX_GAMES_PER_CALL,
+    max_games_per_call: int | None = None,
     log: Callable[[str], None] | None = None,
 ) -> RoundRobin:
     """Play the round robin between every seed of ``runs`` (run folders, loaded
@@ -282,8 +282,10 @@ def round_robin(
     (False: play every ordered pair, for a check). ``challengers``: labels of runs
     that play only the others and the references, not each other or themselves;
     ``cache``: a folder of played pairs to load from and write to (module
-    docstring)."""
-    if max_games_per_call < 1:
+    docstring). ``max_games_per_call``: the most games a compiled call holds
+    (None: the game's ``Env.max_games_per_call``, else
+    ``DEFAULT_MAX_GAMES_PER_CALL``)."""
+    if max_games_per_call is not None and max_games_per_call < 1:
         raise ValueError(f"max_games_per_call must be >= 1, got {max_games_per_call}")
     if not runs:
         raise ckpt.RunError("no run folders given")
@@ -305,6 +307,8 @@ def round_robin(
     env = make_env(runs[0].config)
     spec = env.spec
     psi, psi_m, key = scenarios(spec, games, seed)
+    if max_games_per_call is None:
+        max_games_per_call = env.max_games_per_call or DEFAULT_MAX_GAMES_PER_CALL
 
     # Agents and the parameter stacks, one per network shape.
     archs: list[tuple] = []
