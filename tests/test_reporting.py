@@ -70,7 +70,13 @@ def test_metrics_csv_matches_the_jsonl(run, tmp_path):
     assert len(table) == len(rows) == 2 * 4
     assert list(table[0]) == list(rows[0])
     for r, t in zip(rows, table, strict=True):
-        assert {k: float(t[k]) for k in r} == {k: float(v) for k, v in r.items()}
+        # float32 metrics read back as the same float32, the rest exactly
+        assert {k: np.float32(t[k]) for k in r} == {k: np.float32(v) for k, v in r.items()}
+        exact = {k for k, v in r.items() if not isinstance(v, float) or np.float32(v) != v}
+        assert {k: float(t[k]) for k in exact} == {k: float(r[k]) for k in exact}
+    # fewer digits than Python's repr where a float is a float32
+    loss = [float(row["policy_loss"]) for row in table]
+    assert all(len(row["policy_loss"]) <= 15 for row in table) and any(loss)
     # the function works on any run folder, into any file
     other = runs.write_metrics_csv(run, tmp_path / "m.csv")
     assert other.read_text() == (run / "metrics.csv").read_text()

@@ -141,17 +141,28 @@ def metrics_rows(run_dir: str | Path) -> list[dict]:
     return rows
 
 
+def csv_cell(value: Any) -> Any:
+    """A metric as a CSV cell: a float that is a float32 value (the training's
+    metrics are computed in float32) in the fewest digits that read back as that
+    float32, about half of Python's 17; every other value as it is."""
+    if isinstance(value, float) and np.isfinite(value) and not value.is_integer():
+        f32 = np.float32(value)
+        if float(f32) == value:
+            return str(f32)
+    return value
+
+
 def write_metrics_csv(run_dir: str | Path, path: str | Path | None = None) -> Path:
     """metrics.jsonl as CSV (``path``, default ``run_dir/metrics.csv``): its rows in
     order, a column per key (in order of first appearance; empty where a row lacks
-    it). Works on any run folder, finished or not."""
+    it), floats through ``csv_cell``. Works on any run folder, finished or not."""
     rows = metrics_rows(run_dir)
     columns = list(dict.fromkeys(k for r in rows for k in r))
     path = Path(path) if path is not None else Path(run_dir) / METRICS_CSV
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, columns, restval="")
         w.writeheader()
-        w.writerows(rows)
+        w.writerows({k: csv_cell(v) for k, v in r.items()} for r in rows)
     return path
 
 
