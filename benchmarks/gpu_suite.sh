@@ -32,6 +32,7 @@
 #   benchmarks/gpu_suite.sh pool20ring # pool20 with a library ring of RING (default 16) checkpoints
 #   benchmarks/gpu_suite.sh sacrr      # FSP, GC+FSP, GEMS on SAC (ratio 1) and PPO, 1e6 steps x 5 seeds
 #   benchmarks/gpu_suite.sh sac10w     # FSP, GC+FSP, GEMS on SAC (ratio 1/8) x 10 seeds x 7e6, the authors' code's schedule
+#   benchmarks/gpu_suite.sh volleysac10w # FSP, GC+FSP, SPDL+FSP, GEMS on SAC (1/8) x 10 seeds x 7e6 of Volley, the same schedule
 #   benchmarks/gpu_suite.sh acm5       # ACM, all six methods x 5 seeds x 3e5 steps, 60 s games (the CPU table's budget)
 #   benchmarks/gpu_suite.sh acm5abl    # GEMS's six ablations x 5 seeds against acm5's six (paper Table 2): after acm5
 #   benchmarks/gpu_suite.sh volley10   # Volley, 4 methods x 10 seeds x 7e6, the defaults (1e4-step generations)
@@ -321,12 +322,27 @@ part_sacrr() {
 # sequential updates run slower side by side), a resume checkpoint every 8
 # generations (each holds ten 1e6 replay buffers). Resumable. SAC_FLAGS
 # replaces the budget flags (a smaller check).
+# SAC_METHODS replaces the methods (all six: "fsp gc_fsp gems psro spdl_fsp
+# maestro"; a method whose agent.msgpack is in the folder is not retrained).
 SAC_FLAGS=${SAC_FLAGS:-"--seeds 10"}
-part_sac10w() {
-  timeout "$limit" python benchmarks/reproduce.py --env pong --methods fsp gc_fsp gems \
+sac10w() {  # GAME FOLDER METHODS...
+  local game=$1 folder=$2
+  shift 2
+  timeout "$limit" python benchmarks/reproduce.py --env "$game" --methods "$@" \
     --learner sac $SAC_FLAGS --interim-marks 4 --interim-games 50 --jobs "${JOBS:-1}" \
-    --out "$out/sac10w" --train-args "--epoch-steps 0 --checkpoint-steps 10000 \
+    --out "$out/$folder" --train-args "--epoch-steps 0 --checkpoint-steps 10000 \
     --epochs-per-chunk 8 --sac.updates-per-step ${SAC_RATIO:-0.125}"
+}
+part_sac10w() {
+  # shellcheck disable=SC2086
+  sac10w pong sac10w ${SAC_METHODS:-fsp gc_fsp gems}
+}
+
+# The same on Volley, where PPO puts GEMS first of six on this schedule
+# (volley10w6): GEMS and the three curriculum baselines on SAC.
+part_volleysac10w() {
+  # shellcheck disable=SC2086
+  sac10w volley volleysac10w ${SAC_METHODS:-fsp gc_fsp spdl_fsp gems}
 }
 
 # ACM's six methods at the paper's seeds (5) and the 2-core CPU table's budget
