@@ -324,12 +324,16 @@ part_sacrr() {
 # replaces the budget flags (a smaller check).
 # SAC_METHODS replaces the methods (all six: "fsp gc_fsp gems psro spdl_fsp
 # maestro"; a method whose agent.msgpack is in the folder is not retrained).
+# SAC_TRAIN_ONLY=1 trains and plays no round robin: bring the new methods'
+# folders back beside the earlier ones (with their pair-cache) and run the same
+# reproduce.py command on any machine; it plays only the pairs not cached.
 SAC_FLAGS=${SAC_FLAGS:-"--seeds 10"}
 sac10w() {  # GAME FOLDER METHODS...
   local game=$1 folder=$2
   shift 2
   timeout "$limit" python benchmarks/reproduce.py --env "$game" --methods "$@" \
     --learner sac $SAC_FLAGS --interim-marks 4 --interim-games 50 --jobs "${JOBS:-1}" \
+    ${SAC_TRAIN_ONLY:+--train-only} \
     --out "$out/$folder" --train-args "--epoch-steps 0 --checkpoint-steps 10000 \
     --epochs-per-chunk 8 --sac.updates-per-step ${SAC_RATIO:-0.125}"
 }

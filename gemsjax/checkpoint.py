@@ -42,6 +42,7 @@ the configuration makes, before it is used.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import errno
 import fcntl
 import hashlib
@@ -451,13 +452,63 @@ def _take_entries(params, first: int, stop: int, capacity: int):
         cut = slice(a, a + stop - first)
     else:
         cut = np.arange(first, stop) % capacity
-    return jax.tree_util.tree_map(lambda buf: np.asarray(buf[:, cut]), params)
+    return jax.tree_util.tree_map(lambda buf: np.array(buf[:, cut]), params)
 
 
-def _write_entries(run_dir: Path, config: TrainConfig, params, first: int, stop: int) -> list:
-    """Write the entries ``first .. stop - 1``; their record in a checkpoint's head:
-    ``[name, first, count, sha256]``."""
-    entries = _take_entries(params, first, stop, _capacity(params))
+def _host_copy(x):
+    # A copy, not a view: np.asarray of a CPU array shares its buffer, which the
+    # next chunk could then not donate (XLA would copy the whole state instead).
+    return np.array(x) if isinstance(x, (jax.Array, np.ndarray)) else x
+
+
+@dataclasses.dataclass(frozen=True)
+class Staged:
+    """A training state as a checkpoint writes it, copied to the host: everything
+    but the library's parameters, and the library entries added since the
+    checkpoint it follows. Taking one is quick (a device-to-host copy of what is
+    written); writing it (:func:`save_checkpoint`) can then run while the device
+    goes on, since nothing in it aliases the device's arrays."""
+
+    rest: dict
+    """The state dict, the library's ``params`` left out."""
+    entries: Any
+    """The entries ``first .. added - 1`` (every seed's), or None when none is new."""
+    first: int
+    """The first entry ``entries`` holds."""
+    added: int
+    """Checkpoints the library has taken in all."""
+    size: int
+    """Entries the library holds now (the ring keeps the last ``size``)."""
+    capacity: int
+    """The library's slots."""
+    epoch: int
+    """Epochs trained."""
+
+
+def stage(state: Any, base: dict | None = None) -> Staged:
+    """The host copy :func:`save_checkpoint` writes for ``state`` (NumPy or fully
+    addressable device arrays) after the checkpoint whose head is ``base`` (None:
+    every entry the library holds)."""
+    sd = serialization.to_state_dict(state)
+    lib = _library(sd)
+    added, size = _uniform(lib["added"], "added"), _uniform(lib["size"], "size")
+    live = added - size  # the first entry the ring still holds
+    old = (base or {}).get("library")
+    if isinstance(old, dict) and int(old["added"]) > added:
+        raise ValueError(
+            f"save_checkpoint: the state's library has {added} checkpoints, fewer than the "
+            f"{old['added']} of the checkpoint it follows"
+        )
+    first = max(int(old["added"]), live) if isinstance(old, dict) else live
+    capacity = _capacity(lib["params"])
+    entries = _take_entries(lib["params"], first, added, capacity) if first < added else None
+    rest = jax.tree_util.tree_map(_host_copy, dict(sd, library=dict(lib, params={})))
+    return Staged(rest, entries, first, added, size, capacity, _epoch_of(state))
+
+
+def _write_entries(run_dir: Path, config: TrainConfig, entries, first: int, stop: int) -> list:
+    """Write the entries ``first .. stop - 1`` (``entries``, as :func:`stage` takes
+    them); their record in a checkpoint's head: ``[name, first, count, sha256]``."""
     head, data = _pack_head("library", config, {"params": entries}, first=first, count=stop - first)
     folder = Path(run_dir) / LIBRARY
     if not folder.is_dir():
@@ -593,35 +644,26 @@ def save_checkpoint(
     metrics_bytes: int = 0,
     base: dict | None = None,
 ) -> dict:
-    """The training state (NumPy or fully addressable device arrays), recording
-    that it covers the first ``metrics_bytes`` bytes of ``metrics.jsonl``; returns
-    the head written. ``base``: the head of the checkpoint it follows (what this
-    returned last time, or :func:`checkpoint_head`): only the library entries
-    added since are written, the library files ``base`` uses are used again, and
-    those no longer needed deleted once this checkpoint stands. None: every
-    entry the library holds is written."""
+    """The training state (NumPy or fully addressable device arrays, or its
+    :func:`stage` copy taken after ``base``), recording that it covers the first
+    ``metrics_bytes`` bytes of ``metrics.jsonl``; returns the head written.
+    ``base``: the head of the checkpoint it follows (what this returned last
+    time, or :func:`checkpoint_head`): only the library entries added since are
+    written, the library files ``base`` uses are used again, and those no longer
+    needed deleted once this checkpoint stands. None: every entry the library
+    holds is written."""
     run_dir = Path(run_dir)
-    sd = serialization.to_state_dict(state)
-    lib = _library(sd)
-    added, size = _uniform(lib["added"], "added"), _uniform(lib["size"], "size")
-    live = added - size  # the first entry the ring still holds
-    old = (base or {}).get("library")
-    if isinstance(old, dict) and int(old["added"]) > added:
-        raise ValueError(
-            f"save_checkpoint: the state's library has {added} checkpoints, fewer than the "
-            f"{old['added']} of the checkpoint it follows"
-        )
+    st = state if isinstance(state, Staged) else stage(state, base)
+    live = st.added - st.size
     files = [f for f in _library_files(base) if f[1] + f[2] > live]
-    first = max(int(old["added"]), live) if isinstance(old, dict) else live
-    if first < added:
-        files.append(_write_entries(run_dir, config, lib["params"], first, added))
-    index = {"added": added, "size": size, "capacity": _capacity(lib["params"]), "files": files}
-    rest = dict(sd, library=dict(lib, params={}))
+    if st.entries is not None:
+        files.append(_write_entries(run_dir, config, st.entries, st.first, st.added))
+    index = {"added": st.added, "size": st.size, "capacity": st.capacity, "files": files}
     head, data = _pack_head(
         "checkpoint",
         config,
-        rest,
-        epoch=_epoch_of(state),
+        st.rest,
+        epoch=st.epoch,
         metrics_bytes=int(metrics_bytes),
         library=index,
     )

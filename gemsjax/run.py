@@ -8,6 +8,7 @@ import concurrent.futures
 import contextlib
 import dataclasses
 import faulthandler
+import functools
 import json
 import os
 import secrets
@@ -495,6 +496,40 @@ def _for_saving(states):
     return parallel.to_host(states) if jax.process_count() > 1 else states
 
 
+class _Committer:
+    """Commits each chunk on a thread of its own while the next chunk trains: a
+    SAC run's checkpoint holds its replay buffers (about 1 GB at 10 seeds), whose
+    packing, hashing and fsync take about as long as a chunk on a GPU. One commit
+    at a time, in order, each of a :func:`gemsjax.checkpoint.stage` copy taken
+    before the next chunk starts (the chunk donates the device arrays it reads).
+    :meth:`head` waits for the commit in flight and raises its error, so every
+    error still stops the run, one chunk later at most."""
+
+    def __init__(self, head: dict | None):
+        self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="gemsjax-save")
+        self._done: dict | None = head
+        self._future: concurrent.futures.Future | None = None
+
+    def head(self) -> dict | None:
+        """The head of the last commit, once it stands."""
+        if self._future is not None:
+            future, self._future = self._future, None
+            self._done = future.result()
+        return self._done
+
+    def submit(self, commit: Callable[[dict | None], dict]) -> None:
+        """``commit(head)`` after the commit before it; returns its new head."""
+        self._future = self._pool.submit(commit, self.head())
+
+    def settle(self) -> None:
+        """Let a commit in flight finish (a stop's own error is the one raised; a
+        commit that fails now leaves the checkpoint before it, as any failed
+        write does)."""
+        with contextlib.suppress(BaseException):
+            self.head()
+        self._pool.shutdown(wait=True)
+
+
 def _rows(metrics, first_epoch: int, seeds, rate: float) -> bytes:
     lines = []
     m = metrics.flat()
@@ -565,6 +600,17 @@ def _loop(plan: Plan, log, watchdog: Watchdog, where: _Where, writer: bool) -> P
     background = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="gemsjax-compile")
     pending: dict[int, concurrent.futures.Future] = {}
     tail = (total_epochs - done_epochs) % cfg.epochs_per_chunk
+    committer = _Committer(head)
+
+    def commit(staged, snapshot, rows, first, last, base):
+        with _saving(f"epoch {last}", where):
+            if snapshot is not None:
+                ckpt.save_snapshot(run_dir, cfg, *snapshot)
+            base = ckpt.commit_chunk(run_dir, cfg, staged, rows, base)
+        where.epoch = last
+        logs.chunk_done(first, last)
+        return base
+
     try:
         train_time, train_steps, chunk_i = 0.0, 0, 0
         while done_epochs < total_epochs:
@@ -592,6 +638,7 @@ def _loop(plan: Plan, log, watchdog: Watchdog, where: _Where, writer: bool) -> P
             train_steps += chunk_steps
             bad = [k for k, v in metrics.flat().items() if not np.all(np.isfinite(v))]
             if bad:
+                committer.head()  # the last good checkpoint stands before the stop says so
                 raise TrainingDiverged(
                     f"non-finite {', '.join(bad)} after epoch {done_epochs + n}; stopped. "
                     f"The last good checkpoint (epoch {done_epochs}) is kept in {run_dir}"
@@ -602,18 +649,20 @@ def _loop(plan: Plan, log, watchdog: Watchdog, where: _Where, writer: bool) -> P
             host_states = _for_saving(states)
             if not writer:
                 continue
+            snapshot = None
+            if cfg.snapshot_every:
+                # The last interim mark this chunk crossed (paper 4.3's evaluation points).
+                steps_after = done_epochs * cfg.steps_per_epoch
+                mark = steps_after // cfg.snapshot_every * cfg.snapshot_every
+                if mark > steps_before // cfg.snapshot_every * cfg.snapshot_every:
+                    actor = jax.tree.map(np.array, host_states.params["actor"])
+                    snapshot = (mark, steps_after, actor)
+            rows = _rows(metrics, done_epochs - n + 1, seeds, rate)
             with _saving(f"epoch {done_epochs}", where):
-                if cfg.snapshot_every:
-                    # The last interim mark this chunk crossed (paper 4.3's evaluation points).
-                    steps_after = done_epochs * cfg.steps_per_epoch
-                    mark = steps_after // cfg.snapshot_every * cfg.snapshot_every
-                    if mark > steps_before // cfg.snapshot_every * cfg.snapshot_every:
-                        actor = host_states.params["actor"]
-                        ckpt.save_snapshot(run_dir, cfg, mark, steps_after, actor)
-                rows = _rows(metrics, done_epochs - n + 1, seeds, rate)
-                head = ckpt.commit_chunk(run_dir, cfg, host_states, rows, head)
-            where.epoch = done_epochs
-            logs.chunk_done(done_epochs - n + 1, done_epochs)
+                staged = ckpt.stage(host_states, committer.head())
+            committer.submit(
+                functools.partial(commit, staged, snapshot, rows, done_epochs - n + 1, done_epochs)
+            )
             chunk_i += 1
             if not cfg.quiet and (
                 chunk_i % cfg.log_every_chunks == 0 or done_epochs == total_epochs
@@ -630,7 +679,9 @@ def _loop(plan: Plan, log, watchdog: Watchdog, where: _Where, writer: bool) -> P
                     f"{withheld}ETA {_fmt_time(eta)}"
                 )
                 sys.stdout.flush()
+        committer.head()
     finally:
+        committer.settle()
         background.shutdown(wait=False, cancel_futures=True)
     files = [ckpt.CONFIG, ckpt.METRICS, ckpt.CHECKPOINT, f"{ckpt.LIBRARY}/", ckpt.AGENT]
     if writer:

@@ -4,6 +4,7 @@ the entries a chunk added, and files of the library are checked; --genopt-prob
 decides GenOpt's share of random scenarios."""
 
 import dataclasses
+import functools
 import json
 import math
 import shutil
@@ -184,6 +185,31 @@ def test_incremental_checkpoints_rebuild_the_ring(tmp_path_factory, capacity, ch
         assert files == sorted(f[0] for f in head["library"]["files"])
         written = sum(f[2] for f in head["library"]["files"])
         assert written <= capacity + max(chunks)  # never more than the ring and a chunk
+
+
+def test_a_staged_checkpoint_outlives_the_buffers_it_was_taken_from(tmp_path):
+    """The run commits a chunk's stage copy while the next chunk trains on (and
+    donates) the arrays it was taken from: what it writes is the state at staging,
+    with only the entries added since ``base``."""
+    cfg = resolve(tiny_config(library_capacity=4))
+    state = _added(_ring(4), 1)
+    head = ckpt.save_checkpoint(tmp_path, cfg, state)
+    state = _added(state, 2)
+    want = jax.device_get(state)
+    staged = ckpt.stage(state, head)
+    # init_library holds the initial actor: 2 entries at the base, 4 now
+    assert (staged.first, staged.added, staged.size) == (2, 4, 4)
+    assert jax.tree.leaves(staged.entries)[0].shape[:2] == (2, 2)  # seeds x the two new
+
+    @functools.partial(jax.jit, donate_argnums=0)
+    def overwrite(s):
+        return jax.tree.map(lambda x: x * 0 - 7, s)
+
+    state = overwrite(state)  # the buffers staged from are donated and rewritten
+    assert float(np.asarray(state.payoff).flat[0]) == -7
+    head = ckpt.save_checkpoint(tmp_path, cfg, staged, 0, head)
+    _assert_equal(ckpt.load_checkpoint(tmp_path, cfg, want), want)
+    assert [f[1:3] for f in head["library"]["files"]] == [[0, 2], [2, 2]]
 
 
 def test_checkpoint_bytes_stay_flat_as_the_library_grows(tmp_path):
