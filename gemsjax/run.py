@@ -518,7 +518,8 @@ class _Committer:
         return self._done
 
     def submit(self, commit: Callable[[dict | None], dict]) -> None:
-        """``commit(head)`` after the commit before it; returns its new head."""
+        """Run ``commit(head)``, which returns the new head, once the commit before
+        it stands."""
         self._future = self._pool.submit(commit, self.head())
 
     def settle(self) -> None:
