@@ -509,18 +509,24 @@ class _Committer:
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="gemsjax-save")
         self._done: dict | None = head
         self._future: concurrent.futures.Future | None = None
+        self._then: Callable[[], None] | None = None
 
     def head(self) -> dict | None:
         """The head of the last commit, once it stands."""
         if self._future is not None:
             future, self._future = self._future, None
             self._done = future.result()
+            then, self._then = self._then, None
+            if then is not None:
+                then()
         return self._done
 
-    def submit(self, commit: Callable[[dict | None], dict]) -> None:
+    def submit(self, commit: Callable[[dict | None], dict], then: Callable[[], None]) -> None:
         """Run ``commit(head)``, which returns the new head, once the commit before
-        it stands."""
-        self._future = self._pool.submit(commit, self.head())
+        it stands; ``then()`` runs on the calling thread once this one stands (the
+        logs' sinks, W&B's among them, stay on the loop's thread)."""
+        base = self.head()
+        self._future, self._then = self._pool.submit(commit, base), then
 
     def settle(self) -> None:
         """Let a commit in flight finish (a stop's own error is the one raised; a
@@ -603,13 +609,12 @@ def _loop(plan: Plan, log, watchdog: Watchdog, where: _Where, writer: bool) -> P
     tail = (total_epochs - done_epochs) % cfg.epochs_per_chunk
     committer = _Committer(head)
 
-    def commit(staged, snapshot, rows, first, last, base):
+    def commit(staged, snapshot, rows, last, base):
         with _saving(f"epoch {last}", where):
             if snapshot is not None:
                 ckpt.save_snapshot(run_dir, cfg, *snapshot)
             base = ckpt.commit_chunk(run_dir, cfg, staged, rows, base)
         where.epoch = last
-        logs.chunk_done(first, last)
         return base
 
     try:
@@ -662,7 +667,8 @@ def _loop(plan: Plan, log, watchdog: Watchdog, where: _Where, writer: bool) -> P
             with _saving(f"epoch {done_epochs}", where):
                 staged = ckpt.stage(host_states, committer.head())
             committer.submit(
-                functools.partial(commit, staged, snapshot, rows, done_epochs - n + 1, done_epochs)
+                functools.partial(commit, staged, snapshot, rows, done_epochs),
+                functools.partial(logs.chunk_done, done_epochs - n + 1, done_epochs),
             )
             chunk_i += 1
             if not cfg.quiet and (
