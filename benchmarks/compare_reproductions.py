@@ -1,7 +1,8 @@
 """Several ``reproduce.py`` folders side by side: one row per variant, each
 method's mean win % against the variant's other methods with a bootstrap 95%
 interval over seeds, its margin (win - loss %) against them with its interval,
-its tie %, its margin against the scripted player, and
+its tie %, its margin against the scripted player, GEMS's win and loss % in
+its games with each other method (head to head), and
 GEMS's GenOpt share and scored share (the share of scenarios with an outcome)
 over training, from its metrics.csv.
 
@@ -44,6 +45,20 @@ def scripted_margin(rows, method: str) -> float:
         if r["method"] == method and r["opponent"] == "scripted"
     ]
     return float(np.mean(v)) if v else float("nan")
+
+
+def head_to_head(rows, method: str, opponent: str) -> tuple[float, float]:
+    """``method``'s mean win and loss % in its games with ``opponent``'s agents
+    (every seed pair's record weighs the same)."""
+    pairs = [
+        (float(r["win"]), float(r["loss"]))
+        for r in rows
+        if r["method"] == method and r["opponent"] == opponent and r["seed"] != ""
+    ]
+    if not pairs:
+        return float("nan"), float("nan")
+    win, loss = np.mean(pairs, axis=0)
+    return float(win), float(loss)
 
 
 def pooled_rows(runs: list[Path]) -> list[dict]:
@@ -143,19 +158,30 @@ def main(argv=None):
             flat[f"{key}_margin_lo"], flat[f"{key}_margin_hi"] = round(mlo, 2), round(mhi, 2)
             flat[f"{key}_tie_pct"] = round(float(ties[m].mean()), 2)
             flat[f"{key}_scripted_margin_pct"] = round(margin, 2)
+        h2h = []
+        if "gems" in methods:
+            for m in methods:
+                if m == "gems":
+                    continue
+                w, lo_ = head_to_head(rows, "gems", m)
+                h2h.append(f"vs {m} {w:.0f} : {lo_:.0f}")
+                flat[f"{_slug(label)}_gems_vs_{m}_win_pct"] = round(w, 2)
+                flat[f"{_slug(label)}_gems_vs_{m}_loss_pct"] = round(lo_, 2)
         shares = gems_shares(runs, args.marks)
         share = ", ".join(f"{s / 1e6:.1f}M {g:.2f}/{c:.2f}" for s, g, c in shares) or "–"
         counts = [len(wins[m]) for m in methods]
         seeds = counts[0] if len(set(counts)) == 1 else "/".join(map(str, counts))
-        lines.append(f"| {label} | {seeds} | " + " | ".join(cells) + f" | {share} |")
+        record = ", ".join(h2h) or "–"
+        lines.append(f"| {label} | {seeds} | " + " | ".join(cells) + f" | {record} | {share} |")
         if shares:
             flat[f"{_slug(label)}_gems_final_genopt_share"] = round(shares[-1][1], 3)
             flat[f"{_slug(label)}_gems_final_scored_share"] = round(shares[-1][2], 3)
-    n = lines[0].count("|") - 4  # the method columns of a row
+    n = lines[0].count("|") - 5  # the method columns of a row
     head = "method: win % vs the others [95% interval] (rank; margin W-L [interval]; ties; "
     head += "vs scripted)"
-    print("| variant | seeds | " + " | ".join([head] * n) + " | GEMS GenOpt share / scored share |")
-    print("|---|---|" + "---|" * n + "---|")
+    tail = " | GEMS head to head, W : L % | GEMS GenOpt share / scored share |"
+    print("| variant | seeds | " + " | ".join([head] * n) + tail)
+    print("|---|---|" + "---|" * n + "---|---|")
     print("\n".join(lines))
     print(json.dumps(flat))
 

@@ -98,6 +98,8 @@ def test_compare_reproductions_reads_the_folders_reproduce_writes(tmp_path, caps
     assert out["v1_gems_tie_pct"] == 0.0
     assert out["v1_gems_final_genopt_share"] == 0.3 and out["v1_gems_final_scored_share"] == 0.2
     assert out["v1_gems_win_lo"] <= 65.0 <= out["v1_gems_win_hi"]
+    # head to head: GEMS's own four records with FSP's seeds (not FSP's rows of them)
+    assert (out["v1_gems_vs_fsp_win_pct"], out["v1_gems_vs_fsp_loss_pct"]) == (65.0, 35.0)
     # --methods scores a subset, each method against the others of the list only
     psro = ["psro,0,gems,0,100,0,0,0", "gems,0,psro,0,0,0,100,0", "gems,1,psro,0,0,0,100,0"]
     (run / "agents.csv").write_text(head + "\n".join(rows + psro) + "\n")
