@@ -325,8 +325,10 @@ part_sacrr() {
 # SAC_METHODS replaces the methods (all six: "fsp gc_fsp gems psro spdl_fsp
 # maestro"; a method whose agent.msgpack is in the folder is not retrained).
 # SAC_TRAIN_ONLY=1 trains and plays no round robin: bring the new methods'
-# folders back beside the earlier ones (with their pair-cache) and run the same
-# reproduce.py command on any machine; it plays only the pairs not cached.
+# folders back beside the earlier ones and run the same reproduce.py command on
+# any machine. It plays only the pairs not in <folder>/pair-cache; leave that out
+# to have one backend play every game (another backend's games differ by a game
+# or two a pair, the tables by about 0.1 point: docs/results.md).
 SAC_FLAGS=${SAC_FLAGS:-"--seeds 10"}
 sac10w() {  # GAME FOLDER METHODS...
   local game=$1 folder=$2
