@@ -163,10 +163,10 @@ def main(argv=None):
             for m in methods:
                 if m == "gems":
                     continue
-                w, lo_ = head_to_head(rows, "gems", m)
-                h2h.append(f"vs {m} {w:.0f} : {lo_:.0f}")
-                flat[f"{_slug(label)}_gems_vs_{m}_win_pct"] = round(w, 2)
-                flat[f"{_slug(label)}_gems_vs_{m}_loss_pct"] = round(lo_, 2)
+                won, lost = head_to_head(rows, "gems", m)
+                h2h.append(f"vs {m} {won:.0f} : {lost:.0f}")
+                flat[f"{_slug(label)}_gems_vs_{m}_win_pct"] = round(won, 2)
+                flat[f"{_slug(label)}_gems_vs_{m}_loss_pct"] = round(lost, 2)
         shares = gems_shares(runs, args.marks)
         share = ", ".join(f"{s / 1e6:.1f}M {g:.2f}/{c:.2f}" for s, g, c in shares) or "–"
         counts = [len(wins[m]) for m in methods]
